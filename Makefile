@@ -1,0 +1,45 @@
+# Two commands do all the set-up: `make run` (the live node plus recorder on the default
+# scene) and `make test`. With a sourced ROS 2 Jazzy (ROS_DISTRO=jazzy) the project
+# virtualenv sees the system's ROS packages and only adds the pinned non-ROS wheels;
+# without one it also installs ROS 2 Jazzy's Python wheels (requirements-ros.txt).
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+# Localhost-only DDS with a project-specific domain unless the caller chose one.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export ROS_DOMAIN_ID ?= 57
+export PYTHONDONTWRITEBYTECODE := 1
+
+ifeq ($(ROS_DISTRO),jazzy)
+REQS := requirements.txt
+VENV_FLAGS := --system-site-packages
+else
+REQS := requirements.txt requirements-ros.txt
+VENV_FLAGS :=
+endif
+STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py | sha1sum | cut -c1-12)
+
+.PHONY: venv test run bench tradeoff render frames clean
+
+venv: $(STAMP)
+
+# A rerun reuses the virtualenv; it is rebuilt only when the pins change.
+$(STAMP): $(REQS) setup.py
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV_FLAGS) $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check $(addprefix -r ,$(REQS))
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+	rm -f $(VENV)/.installed-* && touch $@
+
+test: venv
+	$(PY) -m pytest -q test
+
+run: venv
+	$(PY) -m asagao_ros.run_all --params-file params/flower.yaml
+
+bench: venv
+	$(PY) bench/fade.py --scene flower
+	$(PY) bench/step_cost.py
+
+clean:
+	rm -rf $(VENV) build install log .pytest_cache
