@@ -1,7 +1,7 @@
 # Two commands do all the set-up: `make run` (the live node plus recorder on the default
 # scene) and `make test`. With a sourced ROS 2 Jazzy (ROS_DISTRO=jazzy) the project
 # virtualenv sees the system's ROS packages and only adds the pinned non-ROS wheels;
-# without one it also installs ROS 2 Jazzy's Python wheels (requirements-ros.txt).
+# without one it also installs ROS 2 Jazzy's Python wheels (.ci/requirements-ros.txt).
 SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
@@ -12,10 +12,10 @@ export ROS_DOMAIN_ID ?= 57
 export PYTHONDONTWRITEBYTECODE := 1
 
 ifeq ($(ROS_DISTRO),jazzy)
-REQS := requirements.txt
+REQS := .ci/requirements.txt
 VENV_FLAGS := --system-site-packages
 else
-REQS := requirements.txt requirements-ros.txt
+REQS := .ci/requirements.txt .ci/requirements-ros.txt
 VENV_FLAGS :=
 endif
 STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py | sha1sum | cut -c1-12)
