@@ -37,7 +37,7 @@ def ros_env(ros_domain_id):
 @pytest.fixture
 def ros_context():
     """A private, initialised rclpy Context on its own domain; shut down afterwards."""
-    rclpy = pytest.importorskip('rclpy')
+    import rclpy
     from rclpy.context import Context
     context = Context()
     rclpy.init(context=context, domain_id=next(_context_domains))
