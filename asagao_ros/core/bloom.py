@@ -1,0 +1,85 @@
+"""Rest geometry: the bloom by construction (paper 2.3, Figs. 3-4).
+
+An upright pillar of height L, tapering in width W_b -> W_t and thickness T_b -> T_t, gets
+a contraction on its OUTER springs and is relaxed until it rests: the shorter outer layer
+bends it outward (Fig. 3). The paper does not give that contraction; here it is
+``bloom_outer_contraction`` x (section / D) ** ``bloom_profile_exponent`` (springs between
+the layers take half), so the base stays a near-cylindrical tube and the rim flares, as a
+morning glory does. Five bent pillars are placed radially around a base circle of radius R
+(Fig. 4a) and membranes are spanned between them along the circle (Fig. 4b), stress-free.
+
+Local pillar frame: x radial (outward), y tangential (counter-clockwise), z the flower axis.
+"""
+import math
+
+import numpy as np
+
+from .topology import BETWEEN, INNER, OUTER, PILLAR_CORNERS
+
+
+def upright_pillar_positions(topology, *, height_m, width_base_m, width_tip_m,
+                             thickness_base_m, thickness_tip_m, node_offset=0):
+    """Node positions [m] of an upright pillar (nodes node_offset .. +4(D+1)) in its frame.
+
+    The pillar's centre line is the z axis; the inner layer is at x = -T/2.
+    """
+    D = topology.sections
+    x = np.zeros((4 * (D + 1), 3))
+    for k, (column, layer) in enumerate(PILLAR_CORNERS):
+        for s in range(D + 1):
+            u = s / D
+            w = width_base_m + (width_tip_m - width_base_m) * u
+            t = thickness_base_m + (thickness_tip_m - thickness_base_m) * u
+            n = k * (D + 1) + s
+            x[n] = ((t / 2) if layer == 1 else (-t / 2), (w / 2) if column == 1 else (-w / 2),
+                    height_m * u)
+    return x
+
+
+def bloom_rest_factors(topology, spring_subset, *, outer_contraction, profile_exponent):
+    """Rest-length factors [-] that bend an upright pillar open: outer springs shortened."""
+    idx = topology.spring_indices[spring_subset]
+    sections = topology.node_section[idx].mean(axis=1) / topology.sections
+    shrink = outer_contraction * sections ** profile_exponent
+    layer = topology.spring_layer[spring_subset]
+    factor = np.ones(idx.shape[0])
+    factor[layer == OUTER] -= shrink[layer == OUTER]
+    factor[layer == BETWEEN] -= 0.5 * shrink[layer == BETWEEN]
+    assert np.all(factor[layer == INNER] == 1.0)
+    return factor
+
+
+def place_radially(local, angle_rad, radius_m):
+    """Rotate a pillar from its local frame about z by ``angle_rad`` and move it out to
+    ``radius_m`` [m] (the pillar's centre line at the base circle)."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    out = np.empty_like(local)
+    xr = local[:, 0] + radius_m
+    out[:, 0] = c * xr - s * local[:, 1]
+    out[:, 1] = s * xr + c * local[:, 1]
+    out[:, 2] = local[:, 2]
+    return out
+
+
+def span_membrane(left, right, columns):
+    """Own node positions [m] of a membrane between two pillar edges, along the circle.
+
+    ``left`` and ``right`` are [D+1, 3] edge positions of one layer. The ``columns`` own
+    columns are interpolated in cylindrical coordinates (radius, angle, height), so the
+    membrane follows the funnel's round cross-section rather than a chord.
+    Returns [columns, D+1, 3].
+    """
+    rl = np.hypot(left[:, 0], left[:, 1])
+    rr = np.hypot(right[:, 0], right[:, 1])
+    al = np.arctan2(left[:, 1], left[:, 0])
+    ar = np.arctan2(right[:, 1], right[:, 0])
+    ar = al + np.mod(ar - al, 2 * math.pi)  # counter-clockwise from left to right
+    out = np.empty((columns, left.shape[0], 3))
+    for j in range(columns):
+        u = (j + 1) / (columns + 1)
+        r = (1 - u) * rl + u * rr
+        a = (1 - u) * al + u * ar
+        out[j, :, 0] = r * np.cos(a)
+        out[j, :, 1] = r * np.sin(a)
+        out[j, :, 2] = (1 - u) * left[:, 2] + u * right[:, 2]
+    return out

@@ -1,0 +1,256 @@
+"""Node-face collision (paper 2.4 (5), Fig. 7) and its cost cuts (paper 2.5).
+
+A node moving from x_p to x crosses the plane of a face with point P and normal n when
+(x_p - P).n and (x - P).n differ in sign; if the crossing point lies on the face, the node
+is put back on the face, a small ``offset`` [m] on the side it came from, with the normal
+part of its velocity removed (a curled tip rests on the inner surface, Fig. 7). The sign of
+the start point is taken against the face where it was at the start of the step, so a
+face that moves past a resting node is caught as well as a node that moves through a face.
+
+A face is never tested against a node that is one of its corners or a spring neighbour of
+one: those touch it by construction.
+
+Cost cuts: a candidate (node, face) list is built with a skin ``margin`` [m] and reused
+until some node has moved margin/2 since the build (then no pair outside the list can
+meet). The build itself uses the paper's axis window: nodes and faces are projected on the
+flower axis (z) and only faces whose z-range overlaps the node's are looked at.
+"""
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline='always')
+def _is_excluded(i, tri, nbr_ptr, nbr_idx):
+    for c in range(3):
+        a = tri[c]
+        if a == i:
+            return True
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            if nbr_idx[k] == a:
+                return True
+    return False
+
+
+@njit(cache=True)
+def triangle_z_ranges(x, triangles):
+    """Lowest and highest z [m] of every triangle, shape [triangle_count] each."""
+    t = triangles.shape[0]
+    zlo = np.empty(t)
+    zhi = np.empty(t)
+    for f in range(t):
+        a = x[triangles[f, 0], 2]
+        b = x[triangles[f, 1], 2]
+        c = x[triangles[f, 2], 2]
+        zlo[f] = min(a, min(b, c))
+        zhi[f] = max(a, max(b, c))
+    return zlo, zhi
+
+
+@njit(cache=True)
+def _point_box_distance2(p, x, tri):
+    d2 = 0.0
+    for d in range(3):
+        lo = min(x[tri[0], d], min(x[tri[1], d], x[tri[2], d]))
+        hi = max(x[tri[0], d], max(x[tri[1], d], x[tri[2], d]))
+        if p[d] < lo:
+            d2 += (lo - p[d]) ** 2
+        elif p[d] > hi:
+            d2 += (p[d] - hi) ** 2
+    return d2
+
+
+@njit(cache=True)
+def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axis_window):
+    """Candidate (node, triangle) pairs closer than ``margin`` [m] (box distance).
+
+    ``nodes`` int32 [k] are the nodes to test. With ``use_axis_window`` the triangles are
+    sorted by lowest z and only those whose z-range overlaps [z - margin, z + margin] are
+    examined (paper 2.5); without it every triangle is examined (for measuring the cut).
+    Returns ``(pair_node, pair_tri)`` int32 arrays.
+    """
+    zlo, zhi = triangle_z_ranges(x, triangles)
+    order = np.argsort(zlo)
+    zlo_sorted = zlo[order]
+    capacity = 4 * nodes.shape[0] + 64
+    pn = np.empty(capacity, dtype=np.int32)
+    pt = np.empty(capacity, dtype=np.int32)
+    count = 0
+    margin2 = margin * margin
+    t_count = triangles.shape[0]
+    for n in range(nodes.shape[0]):
+        i = nodes[n]
+        z = x[i, 2]
+        if use_axis_window:
+            stop = np.searchsorted(zlo_sorted, z + margin, side='right')
+        else:
+            stop = t_count
+        for r in range(stop):
+            f = order[r]
+            if use_axis_window and zhi[f] < z - margin:
+                continue
+            tri = triangles[f]
+            if _point_box_distance2(x[i], x, tri) > margin2:
+                continue
+            if _is_excluded(i, tri, nbr_ptr, nbr_idx):
+                continue
+            if count == capacity:
+                capacity *= 2
+                pn2 = np.empty(capacity, dtype=np.int32)
+                pt2 = np.empty(capacity, dtype=np.int32)
+                pn2[:count] = pn[:count]
+                pt2[:count] = pt[:count]
+                pn = pn2
+                pt = pt2
+            pn[count] = i
+            pt[count] = f
+            count += 1
+    return pn[:count].copy(), pt[:count].copy()
+
+
+@njit(cache=True)
+def _crossing(x_start, x, i, tri, hit):
+    """Does node i's step x_start[i] -> x[i] cross triangle ``tri``?
+
+    On a hit, writes (s, nx, ny, nz, d_end, side) into ``hit``: s in [0, 1] along the
+    step, the unit normal, the end point's signed distance and the start side (+1/-1).
+    """
+    a, b, c = tri[0], tri[1], tri[2]
+    # Normal and plane at the start and at the end of the step.
+    e1x = x[b, 0] - x[a, 0]
+    e1y = x[b, 1] - x[a, 1]
+    e1z = x[b, 2] - x[a, 2]
+    e2x = x[c, 0] - x[a, 0]
+    e2y = x[c, 1] - x[a, 1]
+    e2z = x[c, 2] - x[a, 2]
+    nx = e1y * e2z - e1z * e2y
+    ny = e1z * e2x - e1x * e2z
+    nz = e1x * e2y - e1y * e2x
+    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if nn == 0.0:
+        return False
+    nx /= nn
+    ny /= nn
+    nz /= nn
+    f1x = x_start[b, 0] - x_start[a, 0]
+    f1y = x_start[b, 1] - x_start[a, 1]
+    f1z = x_start[b, 2] - x_start[a, 2]
+    f2x = x_start[c, 0] - x_start[a, 0]
+    f2y = x_start[c, 1] - x_start[a, 1]
+    f2z = x_start[c, 2] - x_start[a, 2]
+    mx = f1y * f2z - f1z * f2y
+    my = f1z * f2x - f1x * f2z
+    mz = f1x * f2y - f1y * f2x
+    d_start = ((x_start[i, 0] - x_start[a, 0]) * mx + (x_start[i, 1] - x_start[a, 1]) * my
+               + (x_start[i, 2] - x_start[a, 2]) * mz)
+    d_end = (x[i, 0] - x[a, 0]) * nx + (x[i, 1] - x[a, 1]) * ny + (x[i, 2] - x[a, 2]) * nz
+    if d_start == 0.0 or (d_start > 0.0) == (d_end > 0.0):
+        return False
+    # Crossing point against the end plane, from the start point's end-plane distance.
+    d_start_end = ((x_start[i, 0] - x[a, 0]) * nx + (x_start[i, 1] - x[a, 1]) * ny
+                   + (x_start[i, 2] - x[a, 2]) * nz)
+    denom = d_start_end - d_end
+    s = 0.0 if denom == 0.0 else min(1.0, max(0.0, d_start_end / denom))
+    px = x_start[i, 0] + s * (x[i, 0] - x_start[i, 0]) - x[a, 0]
+    py = x_start[i, 1] + s * (x[i, 1] - x_start[i, 1]) - x[a, 1]
+    pz = x_start[i, 2] + s * (x[i, 2] - x_start[i, 2]) - x[a, 2]
+    # Barycentric test of the crossing point on the face.
+    d00 = e1x * e1x + e1y * e1y + e1z * e1z
+    d01 = e1x * e2x + e1y * e2y + e1z * e2z
+    d11 = e2x * e2x + e2y * e2y + e2z * e2z
+    d20 = px * e1x + py * e1y + pz * e1z
+    d21 = px * e2x + py * e2y + pz * e2z
+    det = d00 * d11 - d01 * d01
+    if det <= 0.0:
+        return False
+    u = (d11 * d20 - d01 * d21) / det
+    w = (d00 * d21 - d01 * d20) / det
+    tol = -1e-9
+    if u < tol or w < tol or u + w > 1.0 - tol:
+        return False
+    hit[0] = s
+    hit[1] = nx
+    hit[2] = ny
+    hit[3] = nz
+    hit[4] = d_end
+    hit[5] = 1.0 if d_start > 0.0 else -1.0
+    return True
+
+
+@njit(cache=True)
+def resolve_contacts(x_start, x, v, pair_node, pair_tri, triangles, offset, contact_flags):
+    """Put every node that crossed a candidate face back on it (paper Fig. 7).
+
+    Pairs are grouped by node (as built); for each node the earliest crossing wins.
+    ``contact_flags`` [node_count] int8 is set to 1 for nodes in contact this step.
+    Returns the number of nodes moved back.
+    """
+    hit = np.empty(6)
+    best = np.empty(6)
+    moved = 0
+    p = 0
+    n_pairs = pair_node.shape[0]
+    while p < n_pairs:
+        i = pair_node[p]
+        found = False
+        while p < n_pairs and pair_node[p] == i:
+            if _crossing(x_start, x, i, triangles[pair_tri[p]], hit):
+                if not found or hit[0] < best[0]:
+                    best[:] = hit
+                    found = True
+            p += 1
+        if found:
+            nx, ny, nz = best[1], best[2], best[3]
+            shift = best[4] - best[5] * offset
+            x[i, 0] -= shift * nx
+            x[i, 1] -= shift * ny
+            x[i, 2] -= shift * nz
+            vn = v[i, 0] * nx + v[i, 1] * ny + v[i, 2] * nz
+            v[i, 0] -= vn * nx
+            v[i, 1] -= vn * ny
+            v[i, 2] -= vn * nz
+            contact_flags[i] = 1
+            moved += 1
+    return moved
+
+
+@njit(cache=True)
+def count_crossings(x_start, x, nodes, triangles, nbr_ptr, nbr_idx):
+    """Audit: how many of ``nodes`` crossed any face in the step x_start -> x.
+
+    Independent of the candidate lists (only the exact z-overlap filter is applied), so
+    it checks that the cost cuts missed nothing. Used by tests and the benchmark.
+    """
+    zlo, zhi = triangle_z_ranges(x_start, triangles)
+    zlo2, zhi2 = triangle_z_ranges(x, triangles)
+    hit = np.empty(6)
+    crossings = 0
+    for n in range(nodes.shape[0]):
+        i = nodes[n]
+        z0 = min(x_start[i, 2], x[i, 2])
+        z1 = max(x_start[i, 2], x[i, 2])
+        for f in range(triangles.shape[0]):
+            if min(zlo[f], zlo2[f]) > z1 or max(zhi[f], zhi2[f]) < z0:
+                continue
+            tri = triangles[f]
+            if _is_excluded(i, tri, nbr_ptr, nbr_idx):
+                continue
+            if _crossing(x_start, x, i, tri, hit):
+                crossings += 1
+                break
+    return crossings
+
+
+@njit(cache=True)
+def clamp_to_base_plane(x, v, nodes, base_z, offset):
+    """Keep nodes above the receptacle plane z = ``base_z`` [m]; returns how many moved."""
+    moved = 0
+    for n in range(nodes.shape[0]):
+        i = nodes[n]
+        if x[i, 2] < base_z + offset:
+            x[i, 2] = base_z + offset
+            if v[i, 2] < 0.0:
+                v[i, 2] = 0.0
+            moved += 1
+    return moved

@@ -1,0 +1,107 @@
+"""The stability loop of one long step (paper 2.4 (3)-(6), Fig. 5), fused in one kernel.
+
+Short steps of length tau run until every free node moved less than ``delta_x`` [m] in one
+step (the paper's stability rule), or until ``max_steps`` (a hard cap, reported, so nothing
+hangs). Each step: forces, exact exponential update, collision response, base plane.
+The displacement that decides stability is measured after the contact response, so a
+node resting on a face (pushed in, put back) counts only its sliding, and settles.
+"""
+import math
+
+import numpy as np
+from numba import njit
+
+from .collision import (build_candidate_pairs, clamp_to_base_plane, count_crossings,
+                        resolve_contacts)
+from .kernels import integrate, spring_forces
+
+# Indices into the persistent int64 collision state array.
+STATE_CONTACT_SEEN = 0  # 1 once any node touched a face: the tip-only phase is over
+
+# Indices into the float64 statistics array returned by relax().
+STAT_STEPS, STAT_SETTLED, STAT_CONTACTS, STAT_CROSSINGS, STAT_REBUILDS, STAT_LAST_MOVE, \
+    STAT_BASE_CONTACTS = range(7)
+STAT_SIZE = 7
+
+# Collision scopes (paper 2.5 or not).
+SCOPE_NONE, SCOPE_TIPS_FIRST, SCOPE_ALL = 0, 1, 2
+
+
+@njit(cache=True)
+def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, spring_j,
+          spring_k, spring_rest, gravity_force, decay, drift, gain, vgain, delta_x,
+          max_steps, scope, use_axis_window, triangles, nbr_ptr, nbr_idx, tip_nodes,
+          collision_state, margin, offset, base_z, audit):
+    """Run short steps until stable or ``max_steps``; positions/velocities change in place.
+
+    Returns a float64 array of STAT_SIZE: steps taken, settled (1/0), node contacts
+    resolved, audited crossings left unresolved (only counted when ``audit``), candidate
+    list rebuilds, the last step's largest displacement [m], base-plane contacts.
+    """
+    stats = np.zeros(STAT_SIZE)
+    pair_node = np.empty(0, dtype=np.int32)
+    pair_tri = np.empty(0, dtype=np.int32)
+    need_build = scope != SCOPE_NONE
+    half_margin2 = 0.25 * margin * margin
+    largest = math.inf
+    steps = 0
+    while steps < max_steps:
+        if need_build:
+            candidates = tip_nodes if (scope == SCOPE_TIPS_FIRST and collision_state[0] == 0) \
+                else free_nodes
+            pair_node, pair_tri = build_candidate_pairs(
+                x, candidates, triangles, nbr_ptr, nbr_idx, margin, use_axis_window)
+            for n in range(free_nodes.shape[0]):
+                i = free_nodes[n]
+                x_build[i, 0] = x[i, 0]
+                x_build[i, 1] = x[i, 1]
+                x_build[i, 2] = x[i, 2]
+            stats[STAT_REBUILDS] += 1
+            need_build = False
+        for n in range(free_nodes.shape[0]):
+            i = free_nodes[n]
+            x_start[i, 0] = x[i, 0]
+            x_start[i, 1] = x[i, 1]
+            x_start[i, 2] = x[i, 2]
+        spring_forces(x, spring_i, spring_j, spring_k, spring_rest, gravity_force, force)
+        largest = integrate(x, v, force, free_nodes, decay, drift, gain, vgain)
+        touched = 0
+        if scope != SCOPE_NONE and pair_node.shape[0] > 0:
+            touched = resolve_contacts(x_start, x, v, pair_node, pair_tri, triangles, offset,
+                                       contact_flags)
+            if touched > 0:
+                stats[STAT_CONTACTS] += touched
+                if collision_state[0] == 0:
+                    collision_state[0] = 1
+                    if scope == SCOPE_TIPS_FIRST:
+                        need_build = True  # from now on every free node is a candidate
+        base = clamp_to_base_plane(x, v, free_nodes, base_z, offset)
+        stats[STAT_BASE_CONTACTS] += base
+        if audit:
+            stats[STAT_CROSSINGS] += count_crossings(x_start, x, free_nodes, triangles,
+                                                     nbr_ptr, nbr_idx)
+        if touched > 0 or base > 0:
+            largest2 = 0.0
+            for n in range(free_nodes.shape[0]):
+                i = free_nodes[n]
+                d2 = ((x[i, 0] - x_start[i, 0]) ** 2 + (x[i, 1] - x_start[i, 1]) ** 2
+                      + (x[i, 2] - x_start[i, 2]) ** 2)
+                largest2 = max(largest2, d2)
+            largest = math.sqrt(largest2)
+        steps += 1
+        if not math.isfinite(largest):
+            break
+        if largest < delta_x:
+            stats[STAT_SETTLED] = 1.0
+            break
+        if scope != SCOPE_NONE and not need_build:
+            for n in range(free_nodes.shape[0]):
+                i = free_nodes[n]
+                d2 = ((x[i, 0] - x_build[i, 0]) ** 2 + (x[i, 1] - x_build[i, 1]) ** 2
+                      + (x[i, 2] - x_build[i, 2]) ** 2)
+                if d2 > half_margin2:
+                    need_build = True
+                    break
+    stats[STAT_STEPS] = steps
+    stats[STAT_LAST_MOVE] = largest
+    return stats

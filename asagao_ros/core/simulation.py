@@ -1,0 +1,481 @@
+"""A scene's state and its long steps: the paper's wilting procedure (2.4, Fig. 5).
+
+``Simulation(SimConfig(...))`` builds the scene at full bloom; ``long_step()`` advances
+plant time by one long step (0.5 h by default), contracts the rest lengths to f(t) and
+runs short steps until the model is stable. Arrays in, arrays out; no ROS here.
+"""
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import topology as topo
+from .bloom import (bloom_rest_factors, place_radially, span_membrane,
+                    upright_pillar_positions)
+from .kernels import integrator_coefficients, spring_energy, spring_forces
+from .penetration import count_embedded_nodes
+from .relaxation import (SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST, STAT_BASE_CONTACTS,
+                         STAT_CONTACTS, STAT_CROSSINGS, STAT_LAST_MOVE, STAT_SETTLED,
+                         STAT_STEPS, relax)
+from .stability import largest_stiffness_eigenvalue, stable_tau
+from .wilt import WiltSchedule
+
+SCENES = ('pillar', 'flower')
+COLLISION_SCOPES = {'none': SCOPE_NONE, 'tips_first': SCOPE_TIPS_FIRST, 'all': SCOPE_ALL}
+
+
+@dataclass
+class SimConfig:
+    """Every parameter of a scene, SI units. Defaults are the paper's (Tables 2-3) except
+    where noted; the ROS parameter table (:mod:`asagao_ros.core.parameters`) mirrors it."""
+
+    scene: str = 'flower'
+    sections: int = 20                  # D
+    membrane_columns: int = 3           # own node columns per membrane
+    pillar_count: int = 5
+    pillar_height_m: float = 0.06       # L
+    base_radius_m: float = 0.005        # R
+    width_base_m: float = 0.004         # W_b
+    width_tip_m: float = 0.002          # W_t
+    thickness_base_m: float = 0.003     # T_b
+    thickness_tip_m: float = 0.002      # T_t
+    node_mass_kg: float = 5e-6          # m = 0.005 g
+    k_pillar_along: float = 500.0       # k_pv [N/m]
+    k_pillar_across: float = 300.0      # k_ph
+    k_pillar_diagonal: float = 200.0    # k_pd
+    k_membrane_along: float = 3.0
+    k_membrane_across: float = 3.0
+    k_membrane_diagonal: float = 3.0
+    bloom_outer_contraction: float = 0.12   # not in the paper: sets the funnel's opening
+    bloom_profile_exponent: float = 1.0
+    gamma_inner: float = 0.7
+    gamma_outer: float = 0.05
+    fade_duration_h: float = 5.0        # t in f(t) is hours / fade_duration_h
+    decay_rate_a: float = -5.0
+    between_weight: float = 0.5         # layer-crossing springs: w f_i + (1 - w) f_o
+    gravity_mps2: float = 9.8
+    alpha: float = 20.0                 # c = alpha sqrt(k_max m)
+    tau_s: float = 4e-4                 # paper 1e-3 s is unstable in SI units (see README)
+    delta_x_m: float = 1e-6
+    long_step_h: float = 0.5
+    max_short_steps: int = 200000
+    collision_scope: str = 'tips_first'
+    axis_window: bool = True
+    contact_margin_m: float = 1.5e-3
+    contact_offset_m: float = 1e-5
+    fix_lower_half: bool = False
+    audit_crossings: bool = False
+
+    def replace(self, **changes):
+        """A copy with ``changes`` applied."""
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass
+class LongStepReport:
+    """What one long step did. Times in hours [h] and seconds [s]."""
+
+    hours: float
+    short_steps: int
+    settled: bool
+    hit_cap: bool
+    contacts: int
+    crossings: int
+    base_contacts: int
+    last_move_m: float
+    wall_s: float
+
+
+@dataclass
+class _Arrays:
+    spring_i: np.ndarray
+    spring_j: np.ndarray
+    spring_k: np.ndarray
+    spring_bloom_rest: np.ndarray
+    spring_layer: np.ndarray
+    active: np.ndarray = field(default=None)
+
+
+def _spring_constants(topology, cfg):
+    table = {
+        (topo.PILLAR, topo.ALONG): cfg.k_pillar_along,
+        (topo.PILLAR, topo.ACROSS): cfg.k_pillar_across,
+        (topo.PILLAR, topo.DIAGONAL): cfg.k_pillar_diagonal,
+        (topo.MEMBRANE, topo.ALONG): cfg.k_membrane_along,
+        (topo.MEMBRANE, topo.ACROSS): cfg.k_membrane_across,
+        (topo.MEMBRANE, topo.DIAGONAL): cfg.k_membrane_diagonal,
+    }
+    k = np.empty(topology.spring_count)
+    for (part, kind), value in table.items():
+        k[(topology.spring_part == part) & (topology.spring_kind == kind)] = value
+    return k
+
+
+def validate_config(cfg):
+    """Raise ValueError naming the first parameter outside its domain."""
+    if cfg.scene not in SCENES:
+        raise ValueError(f"scene must be one of {SCENES}, got {cfg.scene!r}")
+    if cfg.collision_scope not in COLLISION_SCOPES:
+        raise ValueError(f'collision_scope must be one of {tuple(COLLISION_SCOPES)}, '
+                         f'got {cfg.collision_scope!r}')
+    positive = ('pillar_height_m', 'base_radius_m', 'width_base_m', 'width_tip_m',
+                'thickness_base_m', 'thickness_tip_m', 'node_mass_kg', 'k_pillar_along',
+                'k_pillar_across', 'k_pillar_diagonal', 'k_membrane_along',
+                'k_membrane_across', 'k_membrane_diagonal', 'fade_duration_h', 'alpha',
+                'tau_s', 'delta_x_m', 'long_step_h', 'contact_margin_m')
+    for name in positive:
+        value = getattr(cfg, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f'{name} must be finite and > 0, got {value!r}')
+    for name in ('gamma_inner', 'gamma_outer', 'between_weight'):
+        value = getattr(cfg, name)
+        if not 0.0 <= value <= (0.95 if name != 'between_weight' else 1.0):
+            raise ValueError(f'{name} must be in [0, {0.95 if name != "between_weight" else 1.0}], got {value!r}')
+    if not 0.0 <= cfg.bloom_outer_contraction < 0.5:
+        raise ValueError(f'bloom_outer_contraction must be in [0, 0.5), got {cfg.bloom_outer_contraction!r}')
+    if cfg.decay_rate_a >= 0:
+        raise ValueError(f'decay_rate_a must be < 0, got {cfg.decay_rate_a!r}')
+    if cfg.gravity_mps2 < 0:
+        raise ValueError(f'gravity_mps2 must be >= 0, got {cfg.gravity_mps2!r}')
+    if cfg.sections < 2 or cfg.max_short_steps < 1 or cfg.pillar_count < 1:
+        raise ValueError('sections must be >= 2, pillar_count >= 1, max_short_steps >= 1')
+    if cfg.membrane_columns < 0:
+        raise ValueError('membrane_columns must be >= 0')
+    if cfg.contact_offset_m < 0 or cfg.contact_offset_m >= cfg.contact_margin_m:
+        raise ValueError('contact_offset_m must be >= 0 and below contact_margin_m')
+
+
+class Simulation:
+    """One scene at some plant time: positions, velocities, rest lengths and the schedule.
+
+    Public state: ``positions`` [node_count, 3] m (z is the flower axis),
+    ``velocities`` [node_count, 3] m/s, ``plant_time_h`` [h], ``topology``.
+    """
+
+    def __init__(self, config=None):
+        cfg = config or SimConfig()
+        validate_config(cfg)
+        self.config = cfg
+        if cfg.scene == 'pillar':
+            self.topology = topo.pillar_topology(cfg.sections)
+        else:
+            self.topology = topo.flower_topology(cfg.sections, cfg.membrane_columns,
+                                                 cfg.pillar_count)
+        t = self.topology
+        self.nbr_ptr, self.nbr_idx = topo.node_neighbours(t)
+        k = _spring_constants(t, cfg)
+        self.damping_c = cfg.alpha * math.sqrt(float(k.max()) * cfg.node_mass_kg)
+        self.node_mass = np.full(t.node_count, cfg.node_mass_kg)
+        self.gravity_force = np.zeros((t.node_count, 3))
+        self.gravity_force[:, 2] = -cfg.gravity_mps2 * self.node_mass
+        self._coeffs = integrator_coefficients(self.node_mass, self.damping_c, cfg.tau_s)
+        self.spring_i = np.ascontiguousarray(t.spring_indices[:, 0])
+        self.spring_j = np.ascontiguousarray(t.spring_indices[:, 1])
+        self.spring_k = k
+        self.pillar_tip_nodes = np.flatnonzero(
+            (t.node_section == t.sections) & (t.node_part == topo.PILLAR)).astype(np.int32)
+        self.tip_nodes = np.flatnonzero(t.node_section == t.sections).astype(np.int32)
+        self._build_bloom()
+        self.reset()
+
+    # ----- construction -------------------------------------------------------------
+    def _check_tau(self, x, rest, free_mask, what):
+        lam = largest_stiffness_eigenvalue(x, self.spring_i, self.spring_j, self.spring_k,
+                                           rest, free_mask)
+        tau_max = stable_tau(lam, float(self.node_mass.min()), self.damping_c)
+        if self.config.tau_s > tau_max:
+            raise ValueError(
+                f'tau_s = {self.config.tau_s:.4g} s is unstable for {what}: the largest '
+                f'stable short step is {tau_max:.4g} s (stiffness eigenvalue {lam:.4g} N/m, '
+                f'damping c = {self.damping_c:.4g} N s/m)')
+        return tau_max
+
+    def _build_bloom(self):
+        cfg, t = self.config, self.topology
+        D = t.sections
+        pillar_topology = topo.pillar_topology(D)
+        upright = upright_pillar_positions(
+            pillar_topology, height_m=cfg.pillar_height_m, width_base_m=cfg.width_base_m,
+            width_tip_m=cfg.width_tip_m, thickness_base_m=cfg.thickness_base_m,
+            thickness_tip_m=cfg.thickness_tip_m)
+        # Bend one upright pillar open (Fig. 3) in its own frame.
+        pillar_sim = _PillarBloom(self, pillar_topology, upright)
+        bent = pillar_sim.relax()
+        self.pillar_bloom_tau_max = pillar_sim.tau_max
+        n_pillar = 4 * (D + 1)
+        x = np.zeros((t.node_count, 3))
+        rest = np.zeros(t.spring_count)
+        if cfg.scene == 'pillar':
+            x[:] = place_radially(bent, 0.0, cfg.base_radius_m)
+            rest[:] = pillar_sim.rest
+        else:
+            P, M = cfg.pillar_count, cfg.membrane_columns
+            upright_all = np.zeros_like(x)
+            for p in range(P):
+                angle = 2 * math.pi * p / P
+                x[p * n_pillar:(p + 1) * n_pillar] = place_radially(bent, angle, cfg.base_radius_m)
+                upright_all[p * n_pillar:(p + 1) * n_pillar] = place_radially(
+                    upright, angle, cfg.base_radius_m)
+            base = P * n_pillar
+            per_membrane = 2 * M * (D + 1)
+            for m in range(P):
+                left = m * n_pillar
+                right = ((m + 1) % P) * n_pillar
+                for layer in (0, 1):
+                    # Plus side of pillar m: corners (1, layer) -> index 1 + 2 layer.
+                    edge_l = x[left + (1 + 2 * layer) * (D + 1): left + (2 + 2 * layer) * (D + 1)]
+                    edge_r = x[right + (2 * layer) * (D + 1): right + (1 + 2 * layer) * (D + 1)]
+                    own = span_membrane(edge_l, edge_r, M)
+                    for j in range(M):
+                        start = base + m * per_membrane + (2 * j + layer) * (D + 1)
+                        x[start:start + D + 1] = own[j]
+            pillar_springs = t.spring_part == topo.PILLAR
+            idx = t.spring_indices
+            rest[:] = np.linalg.norm(x[idx[:, 0]] - x[idx[:, 1]], axis=1)
+            up_len = np.linalg.norm(upright_all[idx[:, 0]] - upright_all[idx[:, 1]], axis=1)
+            factors = bloom_rest_factors(t, pillar_springs,
+                                         outer_contraction=cfg.bloom_outer_contraction,
+                                         profile_exponent=cfg.bloom_profile_exponent)
+            rest[pillar_springs] = up_len[pillar_springs] * factors
+        self.spring_bloom_rest = rest
+        # The assembled flower settles under gravity with the bloom rest lengths: that
+        # resting state is the bloom, t = 0 of the fade.
+        self.fixed_mask = t.node_section == 0
+        if cfg.fix_lower_half:
+            self.fixed_mask = t.node_section <= D // 2
+        self.free_nodes = np.flatnonzero(~self.fixed_mask).astype(np.int32)
+        active = ~(self.fixed_mask[self.spring_i] & self.fixed_mask[self.spring_j])
+        self._active = np.flatnonzero(active)
+        self._bloom_free = np.flatnonzero(t.node_section != 0).astype(np.int32)
+        self.tau_max_s = self._check_tau(x, rest * self._limit_factors(rest.shape[0]),
+                                         ~self.fixed_mask, 'this scene over the whole fade')
+        v = np.zeros_like(x)
+        self._relax_into(x, v, rest, self._bloom_free, delta_x=cfg.delta_x_m * 0.1,
+                         max_steps=max(cfg.max_short_steps, 200000), scope=SCOPE_NONE,
+                         active=np.arange(t.spring_count), state=np.zeros(1, np.int64))
+        self.bloom_positions = x
+
+    def _limit_factors(self, count):
+        """Rest-length factors at the limit contraction 1 - gamma (for the tau bound)."""
+        cfg = self.config
+        f = np.empty(count)
+        layer = self.topology.spring_layer
+        fi, fo = 1 - cfg.gamma_inner, 1 - cfg.gamma_outer
+        f[layer == topo.INNER] = fi
+        f[layer == topo.OUTER] = fo
+        f[layer == topo.BETWEEN] = cfg.between_weight * fi + (1 - cfg.between_weight) * fo
+        return f
+
+    # ----- state ------------------------------------------------------------------
+    def reset(self):
+        """Back to the bloom at plant time 0 with the configured gammas."""
+        cfg = self.config
+        self.positions = self.bloom_positions.copy()
+        self.velocities = np.zeros_like(self.positions)
+        self.plant_time_h = 0.0
+        self.schedule = WiltSchedule(cfg.gamma_inner, cfg.gamma_outer,
+                                     fade_duration_h=cfg.fade_duration_h,
+                                     decay_rate_a=cfg.decay_rate_a,
+                                     between_weight=cfg.between_weight)
+        self.spring_rest = self.spring_bloom_rest.copy()
+        self._collision_state = np.zeros(1, dtype=np.int64)
+        self.contact_flags = np.zeros(self.topology.node_count, dtype=np.int8)
+
+    def contraction(self):
+        """Current (f_inner, f_outer, f_between) rest-length factors [-]."""
+        return self.schedule.factors(self.plant_time_h)
+
+    def set_gammas(self, *, gamma_inner=None, gamma_outer=None):
+        """Change the contraction limits now; rest lengths continue without a jump.
+
+        Raises ValueError (and changes nothing) if the new limit would make tau unstable.
+        """
+        cfg = self.config
+        new = cfg.replace(gamma_inner=cfg.gamma_inner if gamma_inner is None else float(gamma_inner),
+                          gamma_outer=cfg.gamma_outer if gamma_outer is None else float(gamma_outer))
+        validate_config(new)
+        old = self.config
+        self.config = new
+        try:
+            self._check_tau(self.bloom_positions,
+                            self.spring_bloom_rest * self._limit_factors(self.spring_bloom_rest.shape[0]),
+                            ~self.fixed_mask, 'the new gammas')
+        except ValueError:
+            self.config = old
+            raise
+        self.schedule.set_gammas(self.plant_time_h, gamma_inner=gamma_inner,
+                                 gamma_outer=gamma_outer)
+
+    def _update_rest_lengths(self):
+        fi, fo, fb = self.contraction()
+        factor = np.where(self.topology.spring_layer == topo.INNER, fi,
+                          np.where(self.topology.spring_layer == topo.OUTER, fo, fb))
+        np.multiply(self.spring_bloom_rest, factor, out=self.spring_rest)
+
+    def _relax_into(self, x, v, rest, free_nodes, *, delta_x, max_steps, scope, active, state,
+                    audit=False):
+        cfg = self.config
+        decay, drift, gain, vgain = self._coeffs
+        scratch = np.empty_like(x)
+        build = np.empty_like(x)
+        force = np.empty_like(x)
+        flags = np.zeros(x.shape[0], dtype=np.int8)
+        return relax(x, v, scratch, build, force, flags, free_nodes,
+                     self.spring_i[active], self.spring_j[active], self.spring_k[active],
+                     rest[active], self.gravity_force, decay, drift, gain, vgain,
+                     delta_x, max_steps, scope, cfg.axis_window, self.topology.triangles,
+                     self.nbr_ptr, self.nbr_idx, self.tip_nodes, state,
+                     cfg.contact_margin_m, cfg.contact_offset_m, 0.0, audit), flags
+
+    def long_step(self, hours=None, *, max_short_steps=None):
+        """Advance plant time by ``hours`` [h] (default ``long_step_h``), contract, relax.
+
+        Returns a :class:`LongStepReport`. A non-finite state raises FloatingPointError.
+        """
+        cfg = self.config
+        dt = cfg.long_step_h if hours is None else float(hours)
+        if dt < 0:
+            raise ValueError(f'a long step cannot go back in time (hours = {dt})')
+        self.plant_time_h += dt
+        self._update_rest_lengths()
+        return self.relax(max_short_steps=max_short_steps)
+
+    def relax(self, *, max_short_steps=None, delta_x_m=None):
+        """Run short steps at the current rest lengths until stable or the cap."""
+        cfg = self.config
+        cap = cfg.max_short_steps if max_short_steps is None else int(max_short_steps)
+        start = time.perf_counter()
+        stats, flags = self._relax_into(
+            self.positions, self.velocities, self.spring_rest, self.free_nodes,
+            delta_x=cfg.delta_x_m if delta_x_m is None else delta_x_m, max_steps=cap,
+            scope=COLLISION_SCOPES[cfg.collision_scope], active=self._active,
+            state=self._collision_state, audit=cfg.audit_crossings)
+        wall = time.perf_counter() - start
+        self.contact_flags = flags
+        if not np.all(np.isfinite(self.positions)):
+            raise FloatingPointError('the simulation diverged (non-finite positions); '
+                                     f'tau_s = {cfg.tau_s} s, bound {self.tau_max_s:.4g} s')
+        steps = int(stats[STAT_STEPS])
+        settled = bool(stats[STAT_SETTLED])
+        return LongStepReport(
+            hours=self.plant_time_h, short_steps=steps, settled=settled,
+            hit_cap=not settled and steps >= cap, contacts=int(stats[STAT_CONTACTS]),
+            crossings=int(stats[STAT_CROSSINGS]), base_contacts=int(stats[STAT_BASE_CONTACTS]),
+            last_move_m=float(stats[STAT_LAST_MOVE]), wall_s=wall)
+
+    # ----- measures ---------------------------------------------------------------
+    def energy(self):
+        """Elastic energy [J] at the current rest lengths plus gravitational energy [J]."""
+        e = spring_energy(self.positions, self.spring_i, self.spring_j, self.spring_k,
+                          self.spring_rest)
+        return e - float(np.sum(self.gravity_force[:, 2] * self.positions[:, 2]))
+
+    def residual_force(self):
+        """Largest net force [N] on a free node (0 at exact equilibrium)."""
+        force = np.empty_like(self.positions)
+        spring_forces(self.positions, self.spring_i, self.spring_j, self.spring_k,
+                      self.spring_rest, self.gravity_force, force)
+        return float(np.max(np.linalg.norm(force[self.free_nodes], axis=1)))
+
+    def penetrations(self):
+        """Nodes lying inside the petal material of a part they are not attached to."""
+        return int(count_embedded_nodes(self.positions, self.free_nodes, self.topology.cells,
+                                        self.nbr_ptr, self.nbr_idx))
+
+    def node_wilt(self):
+        """Per-node fading [0, 1]: mean shortening of the node's springs since the bloom,
+        relative to the mean limit contraction (gamma_inner + gamma_outer) / 2."""
+        idx = self.topology.spring_indices
+        x = self.positions
+        now = np.linalg.norm(x[idx[:, 0]] - x[idx[:, 1]], axis=1)
+        b = self.bloom_positions
+        then = np.linalg.norm(b[idx[:, 0]] - b[idx[:, 1]], axis=1)
+        shrink = 1.0 - now / then
+        n = self.topology.node_count
+        total = np.bincount(idx[:, 0], shrink, n) + np.bincount(idx[:, 1], shrink, n)
+        count = np.bincount(idx[:, 0], None, n) + np.bincount(idx[:, 1], None, n)
+        ref = max(0.5 * (self.config.gamma_inner + self.config.gamma_outer), 1e-6)
+        return np.clip(total / np.maximum(count, 1) / ref, 0.0, 1.0)
+
+    def tip_metrics(self):
+        """Tip radius [m] and height [m] (means over pillar tips), tip curl [deg] and the
+        flower's overall radius [m].
+
+        Tip curl: the rotation of each pillar's tip segment (centre of cross-section D-1 to
+        centre of D) since the bloom, in the pillar's radial plane, positive toward the
+        flower axis (rolling inward), averaged over pillars.
+        """
+        x = self.positions
+        tips = x[self.pillar_tip_nodes]
+        radius = float(np.mean(np.hypot(tips[:, 0], tips[:, 1])))
+        height = float(np.mean(tips[:, 2]))
+        flower_radius = float(np.max(np.hypot(x[:, 0], x[:, 1])))
+        return {'tip_radius_m': radius, 'tip_height_m': height,
+                'tip_curl_deg': self._tip_curl_deg(), 'flower_radius_m': flower_radius}
+
+    def _tip_curl_deg(self):
+        t = self.topology
+        D = t.sections
+        n_pillar = 4 * (D + 1)
+        pillars = self.config.pillar_count if self.config.scene == 'flower' else 1
+        curls = []
+        for p in range(pillars):
+            base = p * n_pillar
+            corner = base + np.arange(4) * (D + 1)
+            phis = []
+            for x in (self.bloom_positions, self.positions):
+                tangent = x[corner + D].mean(axis=0) - x[corner + D - 1].mean(axis=0)
+                root = x[corner].mean(axis=0)
+                radial = np.array([root[0], root[1], 0.0])
+                radial /= np.linalg.norm(radial)
+                phis.append(math.atan2(tangent[2], float(tangent @ radial)))
+            d = phis[1] - phis[0]
+            curls.append(math.degrees((d + math.pi) % (2 * math.pi) - math.pi))
+        return float(np.mean(curls))
+
+
+class _PillarBloom:
+    """One upright pillar bent open by its contracted outer springs (Fig. 3)."""
+
+    def __init__(self, sim, topology, upright):
+        cfg = sim.config
+        self.sim = sim
+        self.topology = topology
+        self.x = upright.copy()
+        idx = topology.spring_indices
+        lengths = np.linalg.norm(upright[idx[:, 0]] - upright[idx[:, 1]], axis=1)
+        self.rest = lengths * bloom_rest_factors(
+            topology, np.ones(topology.spring_count, bool),
+            outer_contraction=cfg.bloom_outer_contraction,
+            profile_exponent=cfg.bloom_profile_exponent)
+        self.k = _spring_constants(topology, cfg)
+        self.free = np.flatnonzero(topology.node_section != 0).astype(np.int32)
+        mass = np.full(topology.node_count, cfg.node_mass_kg)
+        self.gravity = np.zeros((topology.node_count, 3))
+        self.gravity[:, 2] = -cfg.gravity_mps2 * mass
+        self.coeffs = integrator_coefficients(mass, sim.damping_c, cfg.tau_s)
+        free_mask = topology.node_section != 0
+        lam = largest_stiffness_eigenvalue(self.x, idx[:, 0].copy(), idx[:, 1].copy(), self.k,
+                                           self.rest, free_mask)
+        self.tau_max = stable_tau(lam, cfg.node_mass_kg, sim.damping_c)
+        if cfg.tau_s > self.tau_max:
+            raise ValueError(f'tau_s = {cfg.tau_s:.4g} s is unstable for the bloom of a pillar: '
+                             f'the largest stable short step is {self.tau_max:.4g} s')
+
+    def relax(self):
+        """Relax to rest (to delta_x / 10); returns the bent positions [m]."""
+        cfg, t = self.sim.config, self.topology
+        x = self.x
+        v = np.zeros_like(x)
+        decay, drift, gain, vgain = self.coeffs
+        idx = t.spring_indices
+        nbr_ptr, nbr_idx = topo.node_neighbours(t)
+        relax(x, v, np.empty_like(x), np.empty_like(x), np.empty_like(x),
+              np.zeros(t.node_count, np.int8), self.free, idx[:, 0].copy(), idx[:, 1].copy(),
+              self.k, self.rest, self.gravity, decay, drift, gain, vgain,
+              cfg.delta_x_m * 0.1, max(cfg.max_short_steps, 200000), SCOPE_NONE, True,
+              t.triangles, nbr_ptr, nbr_idx, self.free[:0], np.zeros(1, np.int64),
+              cfg.contact_margin_m, cfg.contact_offset_m, -1.0, False)
+        return x

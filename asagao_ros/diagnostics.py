@@ -1,0 +1,48 @@
+"""The simulator's state as one ``diagnostic_msgs/DiagnosticStatus`` (live and offline).
+
+Keys are the parameter names where they are one (``gamma_inner``, ``gamma_outer``), so a
+Foxglove plot of ``/diagnostics`` and ``/parameter_events`` line up.
+"""
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+RUNNING, PAUSED, FINISHED = 'running', 'paused', 'finished'
+
+
+def status_values(sim, report, *, state, wall_per_frame_s, realtime_factor):
+    """Ordered (key, text) pairs of the simulator's state.
+
+    ``sim`` is a :class:`asagao_ros.core.Simulation`, ``report`` its last
+    :class:`LongStepReport` (or None before the first step).
+    """
+    fi, fo, _ = sim.contraction()
+    cfg = sim.config
+    return [
+        ('state', state),
+        ('plant_time_h', f'{sim.plant_time_h:.6g}'),
+        ('gamma_inner', f'{cfg.gamma_inner:.6g}'),
+        ('gamma_outer', f'{cfg.gamma_outer:.6g}'),
+        ('contraction_inner', f'{1.0 - fi:.6g}'),
+        ('contraction_outer', f'{1.0 - fo:.6g}'),
+        ('short_steps', str(report.short_steps if report else 0)),
+        ('settled', str(bool(report.settled) if report else True).lower()),
+        ('contacts', str(report.contacts if report else 0)),
+        ('penetrations', str(report.crossings if report else 0)),
+        ('wall_per_frame_s', f'{wall_per_frame_s:.6g}'),
+        ('realtime_factor', f'{realtime_factor:.6g}'),
+    ]
+
+
+def build_diagnostic_array(*, node_name, values, stamp_sec, stamp_nanosec, level=None):
+    """A DiagnosticArray with one status named after the node, hardware_id 'asagao'."""
+    msg = DiagnosticArray()
+    msg.header.stamp.sec = int(stamp_sec)
+    msg.header.stamp.nanosec = int(stamp_nanosec)
+    status = DiagnosticStatus()
+    status.level = DiagnosticStatus.OK if level is None else level
+    status.name = node_name
+    status.hardware_id = 'asagao'
+    state = dict(values).get('state', RUNNING)
+    status.message = state
+    status.values = [KeyValue(key=k, value=v) for k, v in values]
+    msg.status = [status]
+    return msg
