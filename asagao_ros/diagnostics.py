@@ -6,13 +6,21 @@ Foxglove plot of ``/diagnostics`` and ``/parameter_events`` line up.
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 RUNNING, PAUSED, FINISHED = 'running', 'paused', 'finished'
+# Not stepping yet: holding the bloom until ~/flower has a subscriber (wait_for_subscriber_s).
+WAITING = 'waiting'
+# The model diverged (non-finite positions); stepping stopped until ~/reset.
+DIVERGED = 'diverged'
 
 
-def status_values(sim, report, *, state, wall_per_frame_s, realtime_factor):
+def status_values(sim, report, *, state, wall_per_frame_s, realtime_factor,
+                  penetrations=None, extra=()):
     """Ordered (key, text) pairs of the simulator's state.
 
     ``sim`` is a :class:`asagao_ros.core.Simulation`, ``report`` its last
-    :class:`LongStepReport` (or None before the first step).
+    :class:`LongStepReport` (or None before the first step). ``penetrations`` is the
+    independent count of nodes inside the petal (``Simulation.penetrations()``, costly, so
+    the caller decides how often); without it the report's face crossings are shown.
+    ``extra`` is appended as further (key, text) pairs.
     """
     fi, fo, _ = sim.contraction()
     cfg = sim.config
@@ -26,22 +34,28 @@ def status_values(sim, report, *, state, wall_per_frame_s, realtime_factor):
         ('short_steps', str(report.short_steps if report else 0)),
         ('settled', str(bool(report.settled) if report else True).lower()),
         ('contacts', str(report.contacts if report else 0)),
-        ('penetrations', str(report.crossings if report else 0)),
+        ('penetrations', str(penetrations if penetrations is not None
+                             else (report.crossings if report else 0))),
         ('wall_per_frame_s', f'{wall_per_frame_s:.6g}'),
         ('realtime_factor', f'{realtime_factor:.6g}'),
-    ]
+    ] + [(str(k), str(v)) for k, v in extra]
 
 
 def build_diagnostic_array(*, node_name, values, stamp_sec, stamp_nanosec, level=None):
-    """A DiagnosticArray with one status named after the node, hardware_id 'asagao'."""
+    """A DiagnosticArray with one status named after the node, hardware_id 'asagao'.
+
+    ``level`` defaults to OK, or ERROR when the state is diverged.
+    """
     msg = DiagnosticArray()
     msg.header.stamp.sec = int(stamp_sec)
     msg.header.stamp.nanosec = int(stamp_nanosec)
     status = DiagnosticStatus()
-    status.level = DiagnosticStatus.OK if level is None else level
+    state = dict(values).get('state', RUNNING)
+    if level is None:
+        level = DiagnosticStatus.ERROR if state == DIVERGED else DiagnosticStatus.OK
+    status.level = level
     status.name = node_name
     status.hardware_id = 'asagao'
-    state = dict(values).get('state', RUNNING)
     status.message = state
     status.values = [KeyValue(key=k, value=v) for k, v in values]
     msg.status = [status]

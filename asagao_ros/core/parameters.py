@@ -1,0 +1,303 @@
+"""One declarative table of the simulator's parameters (no ROS here).
+
+Every :class:`asagao_ros.core.SimConfig` field a user can set, plus the node's own ones,
+is one :class:`ParamSpec` row: name, type, default, unit, range, when it takes effect, and
+what it means. From this table the node declares its ROS parameters (descriptors with
+ranges, read-only flags and a description naming the unit), validates values, builds the
+``SimConfig`` and ``msg_docs/asagao_sim.md`` lists the parameters; a test fails when the
+two disagree. The idea is PickNikRobotics generate_parameter_library's, without its
+build-time code generation.
+
+Defaults of the SimConfig fields are read from ``SimConfig()`` so they never drift.
+
+When a value takes effect (``apply``):
+
+* ``startup``: read once at construction (from ``--params-file`` or ``-p``), read-only
+  afterwards. Scene, resolution, geometry, masses, spring constants and the bloom shape:
+  changing them means a different flower, so start another node.
+* ``reset``: may be set while running, is validated at once, and is applied on the next
+  ``~/reset`` (which rebuilds the scene). Numerics the running model has baked in: the
+  short step, damping, gravity, the wilt schedule's shape and the collision set-up.
+* ``live``: applied while running. The gammas go through ``Simulation.set_gammas``, so the
+  contraction continues without a jump; publishing, time mapping and step budgets apply
+  from the next frame.
+"""
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from .clock import DEFAULT_PLANT_HOURS_PER_SECOND
+from .simulation import COLLISION_SCOPES, SCENES, SimConfig
+
+DOUBLE, INTEGER, BOOL, STRING, DOUBLE_ARRAY = 'double', 'integer', 'bool', 'string', 'double[]'
+STARTUP, RESET, LIVE = 'startup', 'reset', 'live'
+
+# Largest short step a user may ask for [s]: the paper's tau = 1 ms. With the paper's
+# constants in SI units that is above the scene's stability bound (about 0.54 ms for the
+# default flower); the core computes the bound and refuses a larger tau with its reason.
+TAU_LIMIT_S = 1e-3
+
+_CFG = SimConfig()
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter. ``range`` is (from_value, to_value, step) for numbers (step 0 = any
+    value in between), ``choices`` the allowed strings; ``config`` marks a SimConfig field."""
+
+    name: str
+    type: str
+    default: object
+    unit: str
+    doc: str
+    apply: str = LIVE
+    range: tuple = None
+    choices: tuple = ()
+    config: bool = False
+
+    @property
+    def read_only(self):
+        """Read-only once the node runs (set only at start-up)."""
+        return self.apply == STARTUP
+
+    @property
+    def when(self):
+        """How the value takes effect, in words."""
+        return {STARTUP: 'read-only, set at start-up',
+                RESET: 'applied on ~/reset',
+                LIVE: 'changeable while running'}[self.apply]
+
+    def range_text(self):
+        """The allowed values in words, e.g. '[0, 0.95]' or 'one of pillar, flower'."""
+        if self.choices:
+            return 'one of ' + ', '.join(self.choices)
+        if self.range is not None:
+            low, high, step = self.range
+            text = f'[{_num(low)}, {_num(high)}]'
+            return text + (f' in steps of {_num(step)}' if step else '')
+        if self.type == DOUBLE_ARRAY:
+            return '3 finite values'
+        return ''
+
+    def description(self):
+        """The ROS ParameterDescriptor description: meaning, unit, range and when applied."""
+        parts = [self.doc.rstrip('.') + '.']
+        if self.unit:
+            parts.append(f'Unit: {self.unit}.')
+        if self.range_text():
+            parts.append(f'Range: {self.range_text()}.')
+        parts.append(self.when[0].upper() + self.when[1:] + '.')
+        return ' '.join(parts)
+
+
+def _num(value):
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float):
+        return f'{value:.6g}'
+    return str(value)
+
+
+def _cfg(name, unit, doc, apply, range=None, choices=()):
+    """A row for the SimConfig field ``name`` with its default taken from SimConfig()."""
+    default = getattr(_CFG, name)
+    kind = {bool: BOOL, int: INTEGER, float: DOUBLE, str: STRING}[type(default)]
+    return ParamSpec(name, kind, default, unit, doc, apply, range, choices, config=True)
+
+
+_MM = (0.0005, 0.05, 0.0)   # widths and thicknesses [m]
+_K = (0.01, 10000.0, 0.0)   # spring constants [N/m]
+
+PARAMETERS = (
+    # --- scene and resolution (startup) -----------------------------------------------
+    _cfg('scene', '', 'What is simulated: one pillar (rib) or the whole flower',
+         STARTUP, choices=SCENES),
+    _cfg('sections', '', 'Sections D from base to tip of every pillar and membrane',
+         STARTUP, (2, 200, 1)),
+    _cfg('membrane_columns', '', 'Own node columns of each membrane between two pillars',
+         STARTUP, (0, 20, 1)),
+    _cfg('pillar_count', '', 'Pillars (ribs) around the flower; membranes span neighbours',
+         STARTUP, (2, 12, 1)),
+    # --- geometry and masses (startup) ------------------------------------------------
+    _cfg('pillar_height_m', 'm', 'Upright pillar height L before the bloom bends it',
+         STARTUP, (0.005, 0.5, 0.0)),
+    _cfg('base_radius_m', 'm', 'Radius R of the base circle the pillars stand on',
+         STARTUP, (0.0005, 0.1, 0.0)),
+    _cfg('width_base_m', 'm', 'Pillar width W_b at the base', STARTUP, _MM),
+    _cfg('width_tip_m', 'm', 'Pillar width W_t at the tip', STARTUP, _MM),
+    _cfg('thickness_base_m', 'm', 'Pillar thickness T_b (inner to outer) at the base',
+         STARTUP, _MM),
+    _cfg('thickness_tip_m', 'm', 'Pillar thickness T_t at the tip', STARTUP, _MM),
+    _cfg('node_mass_kg', 'kg', 'Mass m of every node', STARTUP, (1e-8, 1e-2, 0.0)),
+    _cfg('k_pillar_along', 'N/m', 'Pillar spring constant k_pv along the rib', STARTUP, _K),
+    _cfg('k_pillar_across', 'N/m', 'Pillar spring constant k_ph across the rib',
+         STARTUP, _K),
+    _cfg('k_pillar_diagonal', 'N/m', 'Pillar spring constant k_pd of the diagonals',
+         STARTUP, _K),
+    _cfg('k_membrane_along', 'N/m', 'Membrane spring constant along', STARTUP, _K),
+    _cfg('k_membrane_across', 'N/m', 'Membrane spring constant across', STARTUP, _K),
+    _cfg('k_membrane_diagonal', 'N/m', 'Membrane spring constant of the diagonals',
+         STARTUP, _K),
+    _cfg('bloom_outer_contraction', '',
+         'Contraction of the outer springs that bends an upright pillar open at the tip '
+         '(not in the paper; sets the funnel opening)', STARTUP, (0.0, 0.49, 0.0)),
+    _cfg('bloom_profile_exponent', '',
+         'Exponent p of the bloom contraction profile (section / D) ** p along the pillar',
+         STARTUP, (0.1, 10.0, 0.0)),
+    # --- wilting (live gammas, reset schedule) ---------------------------------------
+    _cfg('gamma_inner', '',
+         'Limit contraction gamma_i of the inner layer: rest lengths tend to 1 - gamma_i',
+         LIVE, (0.0, 0.95, 0.0)),
+    _cfg('gamma_outer', '',
+         'Limit contraction gamma_o of the outer layer (gamma_i > gamma_o rolls the rim '
+         'inward)', LIVE, (0.0, 0.95, 0.0)),
+    _cfg('fade_duration_h', 'h', 'Plant time that normalises t in f(t) = gamma e^(a t) + '
+         '1 - gamma', RESET, (0.01, 1000.0, 0.0)),
+    _cfg('decay_rate_a', '', 'Decay rate a of the contraction f(t)', RESET,
+         (-100.0, -0.01, 0.0)),
+    _cfg('between_weight', '', 'Weight w of the inner layer for springs between the '
+         'layers: f = w f_i + (1 - w) f_o', RESET, (0.0, 1.0, 0.0)),
+    # --- dynamics and numerics --------------------------------------------------------
+    _cfg('gravity_mps2', 'm/s^2', 'Gravity g along -z', RESET, (0.0, 100.0, 0.0)),
+    _cfg('alpha', '', 'Viscosity factor: node damping c = alpha sqrt(k_max m)', RESET,
+         (0.1, 1000.0, 0.0)),
+    _cfg('tau_s', 's', 'Short step tau of node motion; up to the paper\'s 1 ms, but the '
+         'core refuses a tau above the scene\'s stability bound (about 0.54 ms for the '
+         'default flower) with its reason', RESET, (1e-6, TAU_LIMIT_S, 0.0)),
+    _cfg('delta_x_m', 'm', 'Stability threshold: a long step is done when every node moved '
+         'less than this in one short step', LIVE, (1e-9, 1e-3, 0.0)),
+    _cfg('long_step_h', 'h', 'Plant time of one long step, as advanced by ~/step', LIVE,
+         (0.001, 10.0, 0.0)),
+    _cfg('max_short_steps', '', 'Most short steps of one long step: once plant time stops, '
+         'the flower counts as settled after this many', LIVE, (1, 100000000, 1)),
+    _cfg('collision_scope', '', 'Nodes tested against faces: none, the tips until the '
+         'first contact then all (tips_first), or all', RESET,
+         choices=tuple(COLLISION_SCOPES)),
+    _cfg('axis_window', '', 'Test only faces whose sections overlap the node along the '
+         'flower axis (paper 2.5)', RESET),
+    _cfg('contact_margin_m', 'm', 'Skin of the candidate (node, face) lists: faces closer than '
+         'this to a node are tested against it',
+         RESET, (1e-6, 0.01, 0.0)),
+    _cfg('contact_offset_m', 'm', 'Gap a resolved node keeps from the face (below '
+         'contact_margin_m)', RESET, (0.0, 0.005, 0.0)),
+    _cfg('contact_thickness_m', 'm', 'Resting contacts push apart closer than this (at most '
+         'contact_margin_m / 2)', RESET, (0.0, 0.005, 0.0)),
+    _cfg('contact_stiffness', 'N/m', 'Stiffness of that resting-contact push; 0 = none',
+         RESET, (0.0, 100000.0, 0.0)),
+    _cfg('fix_lower_half', '', 'Hold the lower half (the tube) still and skip its motion '
+         '(paper 2.5)', RESET),
+    _cfg('audit_crossings', '', 'Count face crossings in every short step (slow; for '
+         'checking the collision handling)', RESET),
+    # --- the node ---------------------------------------------------------------------
+    ParamSpec('frame_id', STRING, 'asagao', '', 'header.frame_id of the Marker; the flower '
+              'axis is +z of this frame (REP 103)', LIVE),
+    ParamSpec('marker_ns', STRING, 'asagao', '', 'Marker namespace', LIVE),
+    ParamSpec('marker_id', INTEGER, 0, '', 'Marker id', LIVE, (0, 2**31 - 1, 1)),
+    ParamSpec('position_m', DOUBLE_ARRAY, [0.0, 0.0, 0.0], 'm', 'Position of the flower '
+              'base in frame_id, so two flowers can stand side by side in one frame', LIVE),
+    ParamSpec('publish_rate_hz', DOUBLE, 10.0, 'Hz', 'Frames per second: each frame '
+              'advances plant time, steps the model and publishes', LIVE,
+              (0.1, 100.0, 0.0)),
+    ParamSpec('plant_hours_per_second', DOUBLE, DEFAULT_PLANT_HOURS_PER_SECOND, 'h/s',
+              'Plant hours per second of ROS time (default 5/60: the 5 h fade plays in a '
+              'minute; 1/3600 is real time)', LIVE, (1e-6, 100.0, 0.0)),
+    ParamSpec('end_time_h', DOUBLE, _CFG.fade_duration_h, 'h', 'Plant time at which the '
+              'fade ends: plant time stops there, and once the flower has settled the '
+              'state is finished', LIVE, (0.001, 10000.0, 0.0)),
+    ParamSpec('max_short_steps_per_frame', INTEGER, 2000, '', 'Most short steps in one '
+              'frame, so the executor is never starved', LIVE, (1, 10000000, 1)),
+    ParamSpec('frame_budget_s', DOUBLE, 0.03, 's', 'Wall time one frame may spend on short '
+              'steps (estimated from the last frame\'s cost per step); 0 = only '
+              'max_short_steps_per_frame limits it', LIVE, (0.0, 10.0, 0.0)),
+    ParamSpec('penetration_check_period_s', DOUBLE, 1.0, 's', 'How often the independent '
+              'penetration count on /diagnostics is recomputed (it costs ~15 ms for the '
+              'flower); 0 = never', LIVE, (0.0, 3600.0, 0.0)),
+    ParamSpec('start_paused', BOOL, False, '', 'Start with plant time paused (resume with '
+              '~/pause data: false)', STARTUP),
+    ParamSpec('wait_for_subscriber_s', DOUBLE, 0.0, 's', 'Hold plant time at the bloom '
+              'until ~/flower has a subscriber or this long has passed (a recorder '
+              'then gets the whole fade); 0 = start at once', STARTUP, (0.0, 3600.0, 0.0)),
+    ParamSpec('exit_on_finish', BOOL, False, '', 'End the process (exit 0) about a second '
+              'after the state becomes finished', LIVE),
+)
+
+PARAMETERS_BY_NAME = {spec.name: spec for spec in PARAMETERS}
+CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(SimConfig))
+
+# Parameters every rclpy node declares by itself.
+ROS_BUILTIN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
+
+
+def defaults():
+    """{name: default} of every parameter (fresh lists for arrays)."""
+    return {s.name: list(s.default) if isinstance(s.default, list) else s.default
+            for s in PARAMETERS}
+
+
+def check_value(spec, value):
+    """None if ``value`` is allowed for ``spec``, else a reason naming the allowed range."""
+    allowed = spec.range_text()
+    if spec.type == DOUBLE_ARRAY:
+        try:
+            values = [float(v) for v in value]
+        except (TypeError, ValueError):
+            return f'{spec.name} must be a list of 3 numbers, got {value!r}'
+        if len(values) != 3 or not all(math.isfinite(v) for v in values):
+            return f'{spec.name} must be {allowed} [{spec.unit}], got {value!r}'
+        return None
+    if spec.type == STRING:
+        if not isinstance(value, str):
+            return f'{spec.name} must be a string, got {value!r}'
+        if spec.choices and value not in spec.choices:
+            return f'{spec.name} must be {allowed}, got {value!r}'
+        if spec.name == 'frame_id' and not value:
+            return 'frame_id must not be empty'
+        if '\x00' in value:
+            return f'{spec.name} must not contain NUL characters'
+        return None
+    if spec.type == BOOL:
+        return None if isinstance(value, bool) else f'{spec.name} must be a bool, got {value!r}'
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f'{spec.name} must be a number, got {value!r}'
+    if spec.type == INTEGER and not isinstance(value, int):
+        return f'{spec.name} must be an integer, got {value!r}'
+    if not math.isfinite(value):
+        return f'{spec.name} must be finite, got {value!r}'
+    if spec.range is not None:
+        low, high, _ = spec.range
+        if not low <= value <= high:
+            unit = f' {spec.unit}' if spec.unit else ''
+            return f'{spec.name} must be in {allowed}{unit}, got {_num(value)}'
+    return None
+
+
+def config_from_values(values, base=None):
+    """A SimConfig from parameter values ``{name: value}`` (missing fields from ``base``)."""
+    cfg = base or SimConfig()
+    changes = {name: values[name] for name in CONFIG_FIELDS if name in values}
+    return dataclasses.replace(cfg, **changes)
+
+
+def names(apply):
+    """Names of the parameters applied as ``apply`` (STARTUP, RESET or LIVE)."""
+    return tuple(s.name for s in PARAMETERS if s.apply == apply)
+
+
+def markdown_line(spec):
+    """One msg_docs line: **name** (type, default): meaning, unit, range, when applied."""
+    default = spec.default
+    if isinstance(default, list):
+        default_text = '[' + ', '.join(_num(float(v)) for v in default) + ']'
+    elif isinstance(default, str):
+        default_text = f"'{default}'"
+    else:
+        default_text = _num(default)
+    unit = f' [{spec.unit}]' if spec.unit else ''
+    rng = f'; range {spec.range_text()}' if spec.range_text() else ''
+    return (f'* **{spec.name}** ({spec.type}, {default_text}): {spec.doc.rstrip(".")}'
+            f'{unit}{rng}; {spec.when}.')
+
+
+def markdown_parameters():
+    """The Parameters section body of msg_docs/asagao_sim.md, one line per parameter."""
+    return '\n'.join(markdown_line(spec) for spec in PARAMETERS) + '\n'

@@ -1,0 +1,542 @@
+"""asagao_sim: the fading flower as a live ROS 2 node.
+
+A thin adapter around :class:`asagao_ros.core.Simulation` (no numerics here). One timer at
+``publish_rate_hz`` makes a frame: plant time advances by the ROS time since the last frame
+times ``plant_hours_per_second`` (while running), the core runs at most one frame's budget
+of short steps toward the new rest state, and the mesh goes out on ``~/flower`` as a
+TRIANGLE_LIST Marker encoded straight to CDR bytes, the state on ``/diagnostics``.
+
+Because every frame spends at most ``frame_budget_s`` (and ``max_short_steps_per_frame``
+short steps) in the core, the single-threaded executor is never busy for long and
+parameter sets and service calls are answered between frames. A long step that needs more
+short steps than one frame allows simply continues in the next frames: the mesh then lags
+plant time a little and catches up once plant time stops.
+
+Interface (all relative to the node, so two flowers run side by side under different
+names or namespaces): topics ``~/flower``, ``/diagnostics``; services ``~/reset``,
+``~/pause``, ``~/step``; parameters from :mod:`asagao_ros.core.parameters`. See
+``msg_docs/asagao_sim.md``.
+"""
+import copy
+import math
+import signal
+import sys
+import threading
+import time
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import ParameterType, SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from std_srvs.srv import SetBool, Trigger
+from visualization_msgs.msg import Marker
+
+from asagao_ros import diagnostics, marker_encoding
+from asagao_ros.core import Simulation
+from asagao_ros.core import parameters as table
+from asagao_ros.core.simulation import validate_config
+
+# QoS of ~/flower: a viewer that joins late still gets the current mesh.
+FLOWER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# Short steps of the first frame, before the cost of one is known.
+_FIRST_FRAME_STEPS = 20
+# Fewest short steps a frame runs, so a tiny budget still makes progress.
+_MIN_FRAME_STEPS = 5
+# How long the process lingers after finishing with exit_on_finish, so that subscribers
+# (a recorder) receive the last frame [s].
+_EXIT_LINGER_S = 1.0
+
+# Core config fields that the core reads on every call and the node may change live.
+_LIVE_CONFIG = ('delta_x_m', 'long_step_h', 'max_short_steps')
+# Parameters that change what the published Marker looks like without a step.
+_MARKER_PARAMS = ('frame_id', 'marker_ns', 'marker_id', 'position_m')
+
+_ROS_TYPES = {
+    table.DOUBLE: ParameterType.PARAMETER_DOUBLE,
+    table.INTEGER: ParameterType.PARAMETER_INTEGER,
+    table.BOOL: ParameterType.PARAMETER_BOOL,
+    table.STRING: ParameterType.PARAMETER_STRING,
+    table.DOUBLE_ARRAY: ParameterType.PARAMETER_DOUBLE_ARRAY,
+}
+
+
+def parameter_descriptor(spec):
+    """The ROS ParameterDescriptor of one table row (range, read-only, unit in the text)."""
+    descriptor = ParameterDescriptor(
+        name=spec.name, type=_ROS_TYPES[spec.type], description=spec.description(),
+        read_only=spec.read_only)
+    if spec.range is not None:
+        low, high, step = spec.range
+        if spec.type == table.DOUBLE:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(low), to_value=float(high), step=float(step))]
+        elif spec.type == table.INTEGER:
+            descriptor.integer_range = [IntegerRange(
+                from_value=int(low), to_value=int(high), step=int(step))]
+    if spec.choices:
+        descriptor.additional_constraints = 'one of: ' + ', '.join(spec.choices)
+    return descriptor
+
+
+class AsagaoSimulator(Node):
+    """Steps one flower (or pillar) and publishes its mesh and state."""
+
+    def __init__(self, node_name='asagao', **kwargs):
+        super().__init__(node_name, **kwargs)
+        self._values = self._declare_table()
+        self._warn_unknown_overrides()
+        cfg = table.config_from_values(self._values)
+        # Raises ValueError with the core's reason (e.g. an unstable tau_s).
+        self._sim = Simulation(cfg)
+        self._built = cfg
+
+        self._flower_pub = self.create_publisher(Marker, '~/flower', FLOWER_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_service(SetBool, '~/pause', self._on_pause)
+        self.create_service(Trigger, '~/step', self._on_step)
+
+        self._paused = bool(self._values['start_paused'])
+        wait_s = self._values['wait_for_subscriber_s']
+        self._wait_deadline = time.monotonic() + wait_s if wait_s > 0 else None
+        self._exit_at = None
+        self._clear_run_state()
+        self._step_cost_s = None
+        self._penetrations = None
+        self._penetration_due = 0.0
+        self._penetration_cost_s = 0.0
+        self._last_tick_ns = self.get_clock().now().nanoseconds
+
+        self.add_pre_set_parameters_callback(self._pre_set_parameters)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._timer = self.create_timer(1.0 / self._values['publish_rate_hz'], self._on_frame)
+
+        topo = self._sim.topology
+        self.get_logger().info(
+            f'{cfg.scene}: {topo.node_count} nodes, {topo.triangles.shape[0]} triangles; '
+            f'{self._flower_pub.topic_name} in frame \'{self._values["frame_id"]}\' at '
+            f'{self._values["publish_rate_hz"]:g} Hz; the {self._values["end_time_h"]:g} h '
+            f'fade plays in {self._values["end_time_h"] / self._values["plant_hours_per_second"]:.0f} s'
+            + (' (paused)' if self._paused else ''))
+        self._publish_frame()
+
+    # ----- parameters ---------------------------------------------------------------
+    def _declare_table(self):
+        values = {}
+        for spec in table.PARAMETERS:
+            default = spec.default
+            if isinstance(default, list):
+                default = list(default)
+            param = self.declare_parameter(spec.name, default, parameter_descriptor(spec))
+            values[spec.name] = _plain(param.value)
+            reason = table.check_value(spec, values[spec.name])
+            if reason:
+                raise ValueError(reason)
+        return values
+
+    def _warn_unknown_overrides(self):
+        # rclpy keeps start-up overrides (--params-file, -p) for this node in a private
+        # dict; a key in there that the table does not declare is silently ignored by
+        # rclpy, so name it (a typo in a params file would otherwise go unnoticed).
+        overrides = getattr(self, '_parameter_overrides', {}) or {}
+        for name in sorted(overrides):
+            if (name not in table.PARAMETERS_BY_NAME
+                    and name not in table.ROS_BUILTIN_PARAMETERS
+                    and not name.startswith('qos_overrides.')):
+                self.get_logger().warning(
+                    f'ignoring parameter override {name!r}: asagao_sim has no such '
+                    'parameter (see msg_docs/asagao_sim.md)')
+
+    def _pre_set_parameters(self, parameter_list):
+        """An integer for a double parameter becomes a double (``ros2 param set ... 1``)."""
+        converted = []
+        for param in parameter_list:
+            spec = table.PARAMETERS_BY_NAME.get(param.name)
+            if spec is not None and spec.type == table.DOUBLE \
+                    and param.type_ == Parameter.Type.INTEGER:
+                param = Parameter(param.name, Parameter.Type.DOUBLE, float(param.value))
+            elif spec is not None and spec.type == table.DOUBLE_ARRAY \
+                    and param.type_ == Parameter.Type.INTEGER_ARRAY:
+                param = Parameter(param.name, Parameter.Type.DOUBLE_ARRAY,
+                                  [float(v) for v in param.value])
+            converted.append(param)
+        return converted
+
+    def _validate_parameters(self, parameter_list):
+        """Validate only (nothing changes here); the reason names the allowed range."""
+        candidate = dict(self._values)
+        changed = []
+        for param in parameter_list:
+            spec = table.PARAMETERS_BY_NAME.get(param.name)
+            if spec is None:
+                continue
+            value = _plain(param.value)
+            reason = table.check_value(spec, value)
+            if reason:
+                return _refuse(f'{reason}; {param.name} stays {_text(self._values[param.name])}')
+            candidate[param.name] = value
+            changed.append(param.name)
+        if not any(table.PARAMETERS_BY_NAME[n].config for n in changed):
+            return SetParametersResult(successful=True)
+        try:
+            # The core's own domain checks (cross-field ones such as contact_offset_m <
+            # contact_margin_m), on a candidate config; nothing is applied.
+            validate_config(table.config_from_values(candidate))
+            if {'gamma_inner', 'gamma_outer'} & set(changed):
+                self._probe_gammas(candidate['gamma_inner'], candidate['gamma_outer'])
+            if 'tau_s' in changed:
+                self._check_tau_bound(candidate['tau_s'])
+        except ValueError as err:
+            names = ', '.join(f'{n} stays {_text(self._values[n])}' for n in changed)
+            return _refuse(f'{err}; {names}')
+        return SetParametersResult(successful=True)
+
+    def _probe_gammas(self, gamma_inner, gamma_outer):
+        # Try the change on a probe that shares the arrays but owns its config and
+        # schedule, so the core runs its full validation (the tau bound at the new limit
+        # contraction) without touching the running flower. Raises ValueError.
+        probe = copy.copy(self._sim)
+        probe.schedule = copy.deepcopy(self._sim.schedule)
+        probe.set_gammas(gamma_inner=gamma_inner, gamma_outer=gamma_outer)
+
+    def _check_tau_bound(self, tau_s):
+        # The core computed the bound for the built scene; changes to alpha or the
+        # structure move it, and the core checks those again when ~/reset rebuilds.
+        bounds = [getattr(self._sim, name, math.inf)
+                  for name in ('tau_max_s', 'pillar_bloom_tau_max')]
+        bound = min(bounds)
+        if tau_s > bound:
+            raise ValueError(
+                f'tau_s = {tau_s:.4g} s is unstable for this scene: the largest stable '
+                f'short step is {bound:.4g} s (the core\'s bound; range up to '
+                f'{table.TAU_LIMIT_S:g} s)')
+
+    def _apply_parameters(self, parameter_list):
+        """Apply accepted values: gammas continuously, the rest from the next frame."""
+        gammas = {}
+        for param in parameter_list:
+            spec = table.PARAMETERS_BY_NAME.get(param.name)
+            if spec is None:
+                continue
+            value = _plain(param.value)
+            self._values[param.name] = value
+            if param.name in ('gamma_inner', 'gamma_outer'):
+                gammas[param.name] = value
+            elif param.name in _LIVE_CONFIG:
+                self._sim.config = self._sim.config.replace(**{param.name: value})
+            elif param.name == 'publish_rate_hz':
+                self._timer.timer_period_ns = int(1e9 / value)
+            elif param.name in _MARKER_PARAMS:
+                self._dirty = True
+            elif param.name == 'end_time_h':
+                self._settled_logged = False
+            elif spec.apply == table.RESET:
+                self.get_logger().info(f'{param.name} = {_text(value)} takes effect on ~/reset')
+        if gammas:
+            try:
+                self._sim.set_gammas(**gammas)
+            except ValueError as err:   # validated in on-set, so not expected
+                self.get_logger().error(f'could not apply {gammas}: {err}')
+
+    def _pending_reset(self):
+        """Reset-applied parameters whose value differs from the built scene's."""
+        return [name for name in table.names(table.RESET)
+                if table.PARAMETERS_BY_NAME[name].config
+                and self._values[name] != getattr(self._built, name)]
+
+    # ----- services -----------------------------------------------------------------
+    def _on_reset(self, request, response):
+        pending = self._pending_reset()
+        if pending:
+            cfg = table.config_from_values(self._values)
+            try:
+                sim = Simulation(cfg)
+            except (ValueError, FloatingPointError) as err:
+                response.success = False
+                response.message = (f'reset refused ({", ".join(pending)} changed): {err}; '
+                                    'the flower runs on unchanged')
+                return response
+            self._sim, self._built = sim, cfg
+            self._step_cost_s = None
+            response.message = f'back to the bloom, rebuilt with the new {", ".join(pending)}'
+        else:
+            self._sim.reset()
+            response.message = 'back to the bloom'
+        self._clear_run_state()
+        self._last_tick_ns = self.get_clock().now().nanoseconds
+        self._publish_frame()
+        response.success = True
+        return response
+
+    def _on_pause(self, request, response):
+        was = self._paused
+        self._paused = bool(request.data)
+        if self._paused and was:
+            response.message = f'already paused at plant time {self._sim.plant_time_h:.6g} h'
+        elif self._paused:
+            response.message = f'paused at plant time {self._sim.plant_time_h:.6g} h'
+        elif was:
+            response.message = f'running from plant time {self._sim.plant_time_h:.6g} h'
+        else:
+            response.message = 'already running'
+        response.success = True
+        self._publish_diagnostics()
+        return response
+
+    def _on_step(self, request, response):
+        if not self._paused:
+            response.success = False
+            response.message = ('refused: ~/step works only while paused '
+                                '(call ~/pause with data: true first)')
+            return response
+        if self._diverged:
+            response.success = False
+            response.message = 'refused: the model diverged; call ~/reset'
+            return response
+        hours = self._values['long_step_h']
+        before = self._sim.plant_time_h
+        self._advance(hours, time.perf_counter())
+        self._publish_frame()
+        response.success = True
+        response.message = (f'one long step of {hours:g} h: plant time {before:.6g} -> '
+                            f'{self._sim.plant_time_h:.6g} h'
+                            + ('' if self._settled else '; settling over the next frames'))
+        return response
+
+    # ----- frames -------------------------------------------------------------------
+    def _clear_run_state(self):
+        self._settled = True          # the bloom is at rest
+        self._steps_since_advance = 0
+        self._last_report = None
+        self._frame_steps = 0
+        self._diverged = False
+        self._finished = False
+        self._settled_logged = False
+        self._dirty = True
+        self._wall_per_frame_s = 0.0
+        self._realtime_factor = 0.0
+        self._penetration_due = 0.0
+        if self._exit_at is not None:
+            self._exit_at = None
+
+    @property
+    def state(self):
+        """running, paused, finished, waiting (for a subscriber) or diverged."""
+        if self._diverged:
+            return diagnostics.DIVERGED
+        if self._wait_deadline is not None:
+            return diagnostics.WAITING
+        if self._paused:
+            return diagnostics.PAUSED
+        if self._finished:
+            return diagnostics.FINISHED
+        return diagnostics.RUNNING
+
+    @property
+    def exit_requested(self):
+        """True once exit_on_finish has let the last frame go out."""
+        return self._exit_at is not None and time.monotonic() >= self._exit_at
+
+    @property
+    def simulation(self):
+        """The core Simulation being stepped (replaced by a rebuilding ~/reset)."""
+        return self._sim
+
+    def _on_frame(self):
+        start = time.perf_counter()
+        now_ns = self.get_clock().now().nanoseconds
+        elapsed_s = max(0.0, (now_ns - self._last_tick_ns) * 1e-9)
+        self._last_tick_ns = now_ns
+        if self._wait_deadline is not None and (
+                self._flower_pub.get_subscription_count() > 0
+                or time.monotonic() >= self._wait_deadline):
+            self._wait_deadline = None
+        hours = 0.0
+        if self.state == diagnostics.RUNNING or self.state == diagnostics.FINISHED:
+            left_h = self._values['end_time_h'] - self._sim.plant_time_h
+            if left_h > 0:
+                hours = min(elapsed_s * self._values['plant_hours_per_second'], left_h)
+        self._update_penetrations(start)
+        self._frame_steps = 0
+        if not self._diverged and (hours > 0 or not self._settled):
+            self._advance(hours, start)
+        self._realtime_factor = hours * 3600.0 / elapsed_s if elapsed_s > 0 else 0.0
+        self._update_finished()
+        if self._dirty:
+            self._publish_marker()
+        self._wall_per_frame_s = time.perf_counter() - start
+        self._publish_diagnostics()
+
+    def _frame_budget(self, start):
+        """Short steps this frame may run, from the per-frame cap and wall budget."""
+        cap = self._values['max_short_steps_per_frame']
+        budget_s = self._values['frame_budget_s']
+        if budget_s <= 0:
+            return cap
+        if self._step_cost_s is None:
+            return min(cap, _FIRST_FRAME_STEPS)
+        left_s = budget_s - (time.perf_counter() - start)
+        return max(_MIN_FRAME_STEPS, min(cap, int(left_s / self._step_cost_s)))
+
+    def _advance(self, hours, start):
+        """Advance plant time by ``hours`` [h] and run one frame's budget of short steps."""
+        steps = self._frame_budget(start)
+        try:
+            report = self._sim.long_step(hours, max_short_steps=steps)
+        except FloatingPointError as err:
+            self._diverged = True
+            self._dirty = True
+            self.get_logger().error(f'{err}; stepping stopped, call ~/reset')
+            return
+        if hours > 0:
+            self._steps_since_advance = 0
+        self._steps_since_advance += report.short_steps
+        # Once plant time stops, the frames since it last moved are one long step, capped
+        # at the core's max_short_steps as a long step is.
+        self._settled = report.settled or \
+            self._steps_since_advance >= self._sim.config.max_short_steps
+        if report.short_steps > 0:
+            cost = report.wall_s / report.short_steps
+            # Smoothed, but quick to follow a jump (contacts make steps dearer).
+            self._step_cost_s = cost if self._step_cost_s is None else \
+                max(cost, 0.5 * (cost + self._step_cost_s))
+        self._frame_steps += report.short_steps
+        self._last_report = report
+        self._dirty = True
+
+    def _update_penetrations(self, start):
+        period = self._values['penetration_check_period_s']
+        if period <= 0 or time.monotonic() < self._penetration_due:
+            return
+        self._penetration_due = time.monotonic() + period
+        begin = time.perf_counter()
+        self._penetrations = self._sim.penetrations()
+        self._penetration_cost_s = time.perf_counter() - begin
+
+    def _update_finished(self):
+        plant = self._sim.plant_time_h
+        end = self._values['end_time_h']
+        finished = not self._diverged and self._settled and plant >= end - 1e-9
+        if finished and not self._finished:
+            self.get_logger().info(f'the fade is finished at plant time {plant:.6g} h')
+        self._finished = finished
+        if finished and self._values['exit_on_finish'] and self.state == diagnostics.FINISHED \
+                and self._exit_at is None:
+            self._exit_at = time.monotonic() + _EXIT_LINGER_S
+
+    def _publish_marker(self):
+        sim = self._sim
+        triangles = sim.topology.triangles
+        stamp = self.get_clock().now().to_msg()
+        data = marker_encoding.encode_marker(
+            stamp_sec=stamp.sec, stamp_nanosec=stamp.nanosec,
+            frame_id=self._values['frame_id'], ns=self._values['marker_ns'],
+            marker_id=self._values['marker_id'],
+            points=marker_encoding.triangle_list_points(sim.positions, triangles),
+            colors=marker_encoding.fade_colors(sim.node_wilt(), triangles),
+            position=self._values['position_m'], orientation=(0.0, 0.0, 0.0, 1.0),
+            scale=(1.0, 1.0, 1.0), color=(1.0, 1.0, 1.0, 1.0))
+        self._flower_pub.publish(data)
+        self._dirty = False
+
+    def _publish_diagnostics(self):
+        report = self._last_report
+        if report is not None:
+            # "Short steps of the last long step": the frames since plant time moved.
+            report = copy.copy(report)
+            report.short_steps = self._steps_since_advance
+            report.settled = self._settled
+        values = diagnostics.status_values(
+            self._sim, report, state=self.state, wall_per_frame_s=self._wall_per_frame_s,
+            realtime_factor=self._realtime_factor, penetrations=self._penetrations,
+            extra=[('end_time_h', f'{self._values["end_time_h"]:.6g}'),
+                   ('plant_hours_per_second',
+                    f'{self._values["plant_hours_per_second"]:.6g}'),
+                   ('short_steps_last_frame', self._frame_steps),
+                   ('scene', self._sim.config.scene),
+                   ('pending_on_reset', ','.join(self._pending_reset()))])
+        stamp = self.get_clock().now().to_msg()
+        name = self.get_fully_qualified_name()
+        self._diagnostics_pub.publish(diagnostics.build_diagnostic_array(
+            node_name=name, values=values, stamp_sec=stamp.sec, stamp_nanosec=stamp.nanosec))
+
+    def _publish_frame(self):
+        self._update_finished()
+        self._publish_marker()
+        self._publish_diagnostics()
+
+
+def _plain(value):
+    """A parameter value as plain Python (arrays as lists of floats)."""
+    if isinstance(value, (list, tuple)) or hasattr(value, 'tolist'):
+        return [float(v) for v in value]
+    return value
+
+
+def _text(value):
+    if isinstance(value, float):
+        return f'{value:.6g}'
+    return repr(value) if isinstance(value, str) else str(value)
+
+
+def _refuse(reason):
+    return SetParametersResult(successful=False, reason=reason)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main(args=None):
+    """Run the simulator until SIGINT/SIGTERM (or the fade ends with exit_on_finish).
+
+    Returns the exit code: 0 after a signal or a finished fade, 2 for a bad start-up value.
+    """
+    # rclpy's own handlers would shut the context down at once, possibly in the middle
+    # of a frame (which then fails to publish). Instead a signal interrupts start-up (the
+    # first start compiles the kernels) and, once spinning, ends the loop between
+    # callbacks; then the node and the context are shut down in order.
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+    node = None
+    code = 0
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            node = AsagaoSimulator()
+        except (ValueError, ParameterException) as err:
+            # A bad start-up value (range, type or the core's check): one line, no traceback.
+            print(f'asagao_sim: error: {err}', file=sys.stderr)
+            return 2
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, lambda signum, frame: stop.set())
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        # Signals do not wake the executor's wait, so it is bounded.
+        while rclpy.ok() and not stop.is_set() and not node.exit_requested:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        # A second Ctrl-C must not interrupt the clean-up.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
