@@ -70,9 +70,10 @@ TOPICS = (
 )
 
 # A long step runs in slices of this many short steps, so that a SIGINT is noticed and the
-# progress bar moves within about a second even while the core grinds through contacts.
-# (Slicing only re-enters the core's loop; positions and velocities carry over unchanged.)
-SLICE_SHORT_STEPS = 20000
+# progress bar moves while the core grinds through a long step. Slicing only re-enters the
+# core's loop (positions, velocities and the collision state carry over; the candidate
+# lists are rebuilt at each entry); a fixed count keeps a render reproducible.
+SLICE_SHORT_STEPS = 2000
 
 # Node names a params file may use for the simulator (``ros2 run ... --params-file``).
 _NODE_KEYS = ('/**', 'asagao', '/asagao')
@@ -507,9 +508,16 @@ def main(argv=None):
     """Entry point of ``asagao_render``; returns the exit code."""
     # No middleware is started, but rclpy is imported: keep any DDS strictly local anyway.
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    args = build_parser().parse_args(argv)
     stop = threading.Event()
+    previous = _install_stop_handlers(stop)
+    try:
+        return _run(build_parser().parse_args(argv), stop)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
+
+def _run(args, stop):
     def fail(message, code):
         print(f'{PROG}: error: {message}', file=sys.stderr)
         return code
@@ -522,7 +530,8 @@ def main(argv=None):
         overrides = load_params(args.params) if args.params else None
     except ParamsError as err:
         return fail(err, _EXIT_USAGE)
-    _install_stop_handlers(stop)
+    if stop.is_set():
+        return _EXIT_INTERRUPTED
     try:
         summary = render(args.output, overrides=overrides, end_hours=args.end_hours,
                          max_short_steps=args.max_short_steps, chunk_size=args.chunk_size,
@@ -537,9 +546,6 @@ def main(argv=None):
         return fail(err, _EXIT_USAGE)
     except OSError as err:
         return fail(err, _EXIT_FAILED)
-    finally:
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, signal.SIG_DFL)
     if args.json:
         print(json.dumps(summary.as_dict()))
     else:
