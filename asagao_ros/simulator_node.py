@@ -48,9 +48,9 @@ FLOWER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 # Short steps of the first frame, before the cost of one is known.
-_FIRST_FRAME_STEPS = 20
+_FIRST_FRAME_STEPS = 1
 # Fewest short steps a frame runs, so a tiny budget still makes progress.
-_MIN_FRAME_STEPS = 5
+_MIN_FRAME_STEPS = 1
 # How long the process lingers after finishing with exit_on_finish, so that subscribers
 # (a recorder) receive the last frame [s].
 _EXIT_LINGER_S = 1.0
@@ -98,6 +98,7 @@ class AsagaoSimulator(Node):
         # Raises ValueError with the core's reason (e.g. an unstable tau_s).
         self._sim = Simulation(cfg)
         self._built = cfg
+        self._stable_gammas = [(cfg.gamma_inner, cfg.gamma_outer)]
 
         self._flower_pub = self.create_publisher(Marker, '~/flower', FLOWER_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -111,9 +112,6 @@ class AsagaoSimulator(Node):
         self._exit_at = None
         self._clear_run_state()
         self._step_cost_s = None
-        self._penetrations = None
-        self._penetration_due = 0.0
-        self._penetration_cost_s = 0.0
         self._last_tick_ns = self.get_clock().now().nanoseconds
 
         self.add_pre_set_parameters_callback(self._pre_set_parameters)
@@ -202,12 +200,19 @@ class AsagaoSimulator(Node):
         return SetParametersResult(successful=True)
 
     def _probe_gammas(self, gamma_inner, gamma_outer):
-        # Try the change on a probe that shares the arrays but owns its config and
-        # schedule, so the core runs its full validation (the tau bound at the new limit
-        # contraction) without touching the running flower. Raises ValueError.
+        # The core bounds tau by the stiffness at the limit contraction, whose tension
+        # only grows with either gamma; so gammas no larger than a pair the core already
+        # accepted (at construction or in an earlier probe) are stable, and the costly
+        # check (~25 ms for the flower) is skipped.
+        if any(gamma_inner <= gi and gamma_outer <= go for gi, go in self._stable_gammas):
+            return
+        # Otherwise try the change on a probe that shares the arrays but owns its config
+        # and schedule, so the core runs its full validation without touching the
+        # running flower. Raises ValueError with the core's reason.
         probe = copy.copy(self._sim)
         probe.schedule = copy.deepcopy(self._sim.schedule)
         probe.set_gammas(gamma_inner=gamma_inner, gamma_outer=gamma_outer)
+        self._stable_gammas.append((gamma_inner, gamma_outer))
 
     def _check_tau_bound(self, tau_s):
         # The core computed the bound for the built scene; changes to alpha or the
@@ -238,8 +243,6 @@ class AsagaoSimulator(Node):
                 self._timer.timer_period_ns = int(1e9 / value)
             elif param.name in _MARKER_PARAMS:
                 self._dirty = True
-            elif param.name == 'end_time_h':
-                self._settled_logged = False
             elif spec.apply == table.RESET:
                 self.get_logger().info(f'{param.name} = {_text(value)} takes effect on ~/reset')
         if gammas:
@@ -267,6 +270,7 @@ class AsagaoSimulator(Node):
                                     'the flower runs on unchanged')
                 return response
             self._sim, self._built = sim, cfg
+            self._stable_gammas = [(cfg.gamma_inner, cfg.gamma_outer)]
             self._step_cost_s = None
             response.message = f'back to the bloom, rebuilt with the new {", ".join(pending)}'
         else:
@@ -321,13 +325,14 @@ class AsagaoSimulator(Node):
         self._frame_steps = 0
         self._diverged = False
         self._finished = False
-        self._settled_logged = False
         self._dirty = True
         self._wall_per_frame_s = 0.0
         self._realtime_factor = 0.0
         self._penetration_due = 0.0
-        if self._exit_at is not None:
-            self._exit_at = None
+        self._penetrations = None
+        self._moved_since_check = True
+        self._deferred_h = 0.0
+        self._exit_at = None
 
     @property
     def state(self):
@@ -362,15 +367,20 @@ class AsagaoSimulator(Node):
                 or time.monotonic() >= self._wait_deadline):
             self._wait_deadline = None
         hours = 0.0
-        if self.state == diagnostics.RUNNING or self.state == diagnostics.FINISHED:
-            left_h = self._values['end_time_h'] - self._sim.plant_time_h
+        if self.state in (diagnostics.RUNNING, diagnostics.FINISHED):
+            left_h = self._values['end_time_h'] - self._sim.plant_time_h - self._deferred_h
             if left_h > 0:
                 hours = min(elapsed_s * self._values['plant_hours_per_second'], left_h)
-        self._update_penetrations(start)
-        self._frame_steps = 0
-        if not self._diverged and (hours > 0 or not self._settled):
-            self._advance(hours, start)
         self._realtime_factor = hours * 3600.0 / elapsed_s if elapsed_s > 0 else 0.0
+        self._frame_steps = 0
+        self._deferred_h += hours
+        if self._update_penetrations(start):
+            # The check used this frame's budget: step in the next frame, with the
+            # plant time of both (so no plant time is lost, and no frame runs long).
+            pass
+        elif not self._diverged and (self._deferred_h > 0 or not self._settled):
+            deferred_h, self._deferred_h = self._deferred_h, 0.0
+            self._advance(deferred_h, start)
         self._update_finished()
         if self._dirty:
             self._publish_marker()
@@ -413,15 +423,20 @@ class AsagaoSimulator(Node):
         self._frame_steps += report.short_steps
         self._last_report = report
         self._dirty = True
+        self._moved_since_check = True
 
     def _update_penetrations(self, start):
+        """Recount penetrations when due; True if that used up this frame's budget."""
         period = self._values['penetration_check_period_s']
         if period <= 0 or time.monotonic() < self._penetration_due:
-            return
+            return False
         self._penetration_due = time.monotonic() + period
-        begin = time.perf_counter()
+        if not self._moved_since_check and self._penetrations is not None:
+            return False
+        self._moved_since_check = False
         self._penetrations = self._sim.penetrations()
-        self._penetration_cost_s = time.perf_counter() - begin
+        budget_s = self._values['frame_budget_s']
+        return budget_s > 0 and time.perf_counter() - start >= 0.5 * budget_s
 
     def _update_finished(self):
         plant = self._sim.plant_time_h

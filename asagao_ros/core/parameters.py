@@ -206,7 +206,7 @@ PARAMETERS = (
               'state is finished', LIVE, (0.001, 10000.0, 0.0)),
     ParamSpec('max_short_steps_per_frame', INTEGER, 2000, '', 'Most short steps in one '
               'frame, so the executor is never starved', LIVE, (1, 10000000, 1)),
-    ParamSpec('frame_budget_s', DOUBLE, 0.03, 's', 'Wall time one frame may spend on short '
+    ParamSpec('frame_budget_s', DOUBLE, 0.025, 's', 'Wall time one frame may spend on short '
               'steps (estimated from the last frame\'s cost per step); 0 = only '
               'max_short_steps_per_frame limits it', LIVE, (0.0, 10.0, 0.0)),
     ParamSpec('penetration_check_period_s', DOUBLE, 1.0, 's', 'How often the independent '

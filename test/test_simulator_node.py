@@ -1,0 +1,491 @@
+"""The asagao_sim node with real ROS, no launch files.
+
+In-process tests put the simulator and a test client on one private Context (fixture
+``ros_context``) and one executor, so every wait is a bounded spin. Tests of the process
+(signals, latency as a user sees it, run_all) start ``python -m ...`` subprocesses on their
+own domain (fixture ``ros_env``) and talk to them from a private Context on that domain.
+Every subprocess is killed in ``finally``.
+"""
+import math
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.serialization import deserialize_message
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterType
+from std_srvs.srv import SetBool, Trigger
+from visualization_msgs.msg import Marker
+
+from asagao_ros import simulator_node
+from asagao_ros.core import parameters as table
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+START_TIMEOUT_S = 60.0     # a first start may compile the Numba kernels
+EXIT_TIMEOUT_S = 20.0
+CALL_TIMEOUT_S = 10.0
+
+
+# ----- helpers ------------------------------------------------------------------------
+
+def marker_points(data):
+    msg = deserialize_message(data, Marker)
+    return msg, np.array([(p.x, p.y, p.z) for p in msg.points])
+
+
+class Client:
+    """A test node with a raw Marker subscription, a /diagnostics subscription, service
+    clients and a parameter client for one simulator node; spins ``executor``."""
+
+    def __init__(self, context, executor, sim_name='asagao', namespace=''):
+        self.node = rclpy.create_node(f'test_client_{sim_name}', context=context)
+        self.executor = executor
+        executor.add_node(self.node)
+        base = f'{namespace}/{sim_name}'
+        self.fqn = base
+        self.markers = []
+        self.diagnostics = []
+        self.node.create_subscription(Marker, f'{base}/flower', self.markers.append,
+                                      simulator_node.FLOWER_QOS, raw=True)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
+        self.reset = self.node.create_client(Trigger, f'{base}/reset')
+        self.pause = self.node.create_client(SetBool, f'{base}/pause')
+        self.step = self.node.create_client(Trigger, f'{base}/step')
+        self.params = AsyncParameterClient(self.node, base)
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            if status.name == self.fqn:
+                self.diagnostics.append({kv.key: kv.value for kv in status.values})
+
+    @property
+    def state(self):
+        return self.diagnostics[-1] if self.diagnostics else {}
+
+    def plant_time(self):
+        return float(self.state['plant_time_h'])
+
+    def spin_until(self, predicate, timeout, what):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return
+            self.executor.spin_once(timeout_sec=0.02)
+        pytest.fail(f'timed out after {timeout} s waiting for {what}; last {self.state}')
+
+    def call(self, future, timeout=CALL_TIMEOUT_S):
+        self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+        assert future.done(), 'no answer in time'
+        return future.result()
+
+    def wait_for_services(self):
+        for client in (self.reset, self.pause, self.step):
+            self.spin_until(client.service_is_ready, START_TIMEOUT_S, client.srv_name)
+        self.spin_until(self.params.services_are_ready, START_TIMEOUT_S, 'parameter services')
+
+    def set(self, **values):
+        response = self.call(self.params.set_parameters(
+            [Parameter(name, value=value) for name, value in values.items()]))
+        return response.results
+
+    def get(self, name):
+        return self.call(self.params.get_parameters([name])).values[0]
+
+    def trigger(self, client, timeout=CALL_TIMEOUT_S):
+        return self.call(client.call_async(Trigger.Request()), timeout)
+
+    def set_paused(self, paused):
+        return self.call(self.pause.call_async(SetBool.Request(data=paused)))
+
+    def wait_settled(self, plant_time_h, timeout=30.0):
+        """Until /diagnostics shows the model at rest at ``plant_time_h`` [h]."""
+        self.spin_until(lambda: self.state.get('settled') == 'true'
+                        and math.isclose(self.plant_time(), plant_time_h, rel_tol=1e-5),
+                        timeout, f'settled at {plant_time_h} h')
+        # The frame that settled published its marker just before the diagnostics.
+        self.executor.spin_once(timeout_sec=0.05)
+
+
+@pytest.fixture
+def harness(ros_context):
+    """make(name, **params) -> (simulator node, Client), on one executor."""
+    executor = SingleThreadedExecutor(context=ros_context)
+    nodes = []
+
+    def make(name='asagao', namespace=None, **params):
+        overrides = [Parameter(k, value=v) for k, v in params.items()]
+        kwargs = {'namespace': namespace} if namespace else {}
+        sim = simulator_node.AsagaoSimulator(name, context=ros_context,
+                                             parameter_overrides=overrides, **kwargs)
+        executor.add_node(sim)
+        client = Client(ros_context, executor, name, f'/{namespace}' if namespace else '')
+        nodes.extend([sim, client.node])
+        client.wait_for_services()
+        client.spin_until(lambda: client.markers and client.diagnostics, 10.0,
+                          'first marker and diagnostics')
+        return sim, client
+
+    try:
+        yield make
+    finally:
+        for node in nodes:
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown()
+
+
+@pytest.fixture
+def client_context(ros_env):
+    """A private Context on the subprocess's domain."""
+    context = Context()
+    rclpy.init(context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']))
+    executor = SingleThreadedExecutor(context=context)
+    try:
+        yield context, executor
+    finally:
+        executor.shutdown()
+        rclpy.try_shutdown(context=context)
+
+
+def start(ros_env, module, *ros_args, args=()):
+    env = dict(ros_env)
+    env['PYTHONPATH'] = REPO + os.pathsep + env.get('PYTHONPATH', '')
+    cmd = [sys.executable, '-m', module, *args]
+    if ros_args:
+        cmd += ['--ros-args', *ros_args]
+    return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def stop(proc, sig=signal.SIGINT, timeout=EXIT_TIMEOUT_S):
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=timeout)
+    return proc.returncode, out, err
+
+
+def kill(proc):
+    if proc.poll() is None:
+        proc.kill()
+        try:
+            proc.communicate(timeout=EXIT_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            pass
+
+
+# ----- the default flower ---------------------------------------------------------------
+
+def test_flower_markers_from_the_default_scene(harness):
+    sim, client = harness()
+    first, points0 = marker_points(client.markers[0])
+    assert first.type == Marker.TRIANGLE_LIST and first.action == Marker.ADD
+    assert first.header.frame_id == 'asagao'
+    assert len(first.points) == 7500 and len(points0) // 3 == 2500
+    assert len(first.colors) == len(first.points)
+    assert np.all(np.isfinite(points0))
+    assert all(c.a == 1.0 for c in first.colors[:10])
+    assert first.color.a == 1.0
+    assert (first.scale.x, first.scale.y, first.scale.z) == (1.0, 1.0, 1.0)
+    q = first.pose.orientation
+    assert math.isclose(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w, 1.0)
+    assert first.header.stamp.sec > 0
+    # Above the base plane and about the flower's size [m].
+    assert points0[:, 2].min() > -1e-3 and np.abs(points0).max() < 0.2
+
+    # The mesh changes as plant time advances.
+    client.spin_until(lambda: client.state.get('plant_time_h') and client.plant_time() > 0.03
+                      and len(client.markers) > 3, 20.0, 'plant time to advance')
+    later, points1 = marker_points(client.markers[-1])
+    assert len(later.points) == 7500 and np.all(np.isfinite(points1))
+    assert np.max(np.abs(points1 - points0)) > 1e-7
+    assert client.state['state'] == 'running'
+    assert int(client.state['short_steps_last_frame']) > 0
+    assert later.header.stamp.sec * 10**9 + later.header.stamp.nanosec > \
+        first.header.stamp.sec * 10**9 + first.header.stamp.nanosec
+
+    # Transient local, depth 1: a late subscriber still gets the current mesh.
+    late = []
+    client.node.create_subscription(Marker, '/asagao/flower', late.append,
+                                    simulator_node.FLOWER_QOS, raw=True)
+    client.spin_until(lambda: late, 5.0, 'the latched mesh')
+
+
+# ----- parameters ---------------------------------------------------------------------
+
+PILLAR_FAST = {'scene': 'pillar', 'gamma_outer': 0.05, 'gamma_inner': 0.7,
+               'start_paused': True}
+
+
+def test_gamma_changes_the_evolution_side_by_side(harness):
+    # Two pillars side by side (different names); same steps, different gamma_inner.
+    sim_a, a = harness('flower_a', **PILLAR_FAST)
+    sim_b, b = harness('flower_b', namespace='garden', **PILLAR_FAST)
+    assert b.fqn == '/garden/flower_b'
+    result, = b.set(gamma_inner=0.3)
+    assert result.successful, result.reason
+    assert sim_b.simulation.config.gamma_inner == 0.3
+    assert b.get('gamma_inner').double_value == 0.3
+    assert sim_a.simulation.config.gamma_inner == 0.7
+    # One long step each (early in the fade, before any contact, so it settles quickly).
+    for client in (a, b):
+        response = client.trigger(client.step)
+        assert response.success, response.message
+    for client in (a, b):
+        client.wait_settled(plant_time_h=0.5)
+    _, tip_a = marker_points(a.markers[-1])
+    _, tip_b = marker_points(b.markers[-1])
+    # The published contraction follows each node's gamma, and so does the shape.
+    assert float(b.state['gamma_inner']) == 0.3
+    assert float(b.state['contraction_inner']) < float(a.state['contraction_inner'])
+    assert np.max(np.abs(tip_a - tip_b)) > 1e-4
+
+
+def test_parameter_validation_through_the_services(harness):
+    sim, client = harness(**PILLAR_FAST)
+
+    # Out of range: refused, the reason names the range, the old value stays.
+    result, = client.set(gamma_inner=1.5)
+    assert not result.successful
+    assert '0.95' in result.reason, result.reason
+    assert client.get('gamma_inner').double_value == 0.7
+    assert sim.simulation.config.gamma_inner == 0.7
+
+    # An integer for a double is accepted (pre-set converts it).
+    result, = client.set(gamma_outer=0)
+    assert result.successful, result.reason
+    value = client.get('gamma_outer')
+    assert value.type == ParameterType.PARAMETER_DOUBLE and value.double_value == 0.0
+    assert sim.simulation.config.gamma_outer == 0.0
+    result, = client.set(publish_rate_hz=20)
+    assert result.successful, result.reason
+
+    # Read-only: refused.
+    result, = client.set(scene='flower')
+    assert not result.successful and 'read-only' in result.reason
+    result, = client.set(sections=10)
+    assert not result.successful and 'read-only' in result.reason
+
+    # A tau above the scene's stability bound: refused with the bound.
+    result, = client.set(tau_s=9e-4)
+    assert not result.successful and 'stable' in result.reason, result.reason
+    assert client.get('tau_s').double_value == table.PARAMETERS_BY_NAME['tau_s'].default
+
+    # Cross-field check of the core (contact_offset_m below contact_margin_m).
+    result, = client.set(contact_offset_m=0.004)
+    assert not result.successful and 'contact_offset_m' in result.reason, result.reason
+
+    # A bad choice for a string: refused naming the choices.
+    result, = client.set(collision_scope='everything')
+    assert not result.successful and 'tips_first' in result.reason
+
+    # A reset-applied value is accepted, pending until ~/reset rebuilds.
+    result, = client.set(tau_s=3e-4)
+    assert result.successful, result.reason
+    client.spin_until(lambda: client.state.get('pending_on_reset') == 'tau_s', 5.0, 'pending')
+    response = client.trigger(client.reset, timeout=START_TIMEOUT_S)   # rebuilds the scene
+    assert response.success and 'tau_s' in response.message, response.message
+    assert sim.simulation.config.tau_s == 3e-4
+
+    # Every declared descriptor carries its range and read-only flag.
+    described = client.call(client.params.describe_parameters(
+        ['gamma_inner', 'sections', 'scene'])).descriptors
+    gamma, sections, scene = described
+    assert gamma.floating_point_range[0].to_value == 0.95 and not gamma.read_only
+    assert sections.integer_range[0].from_value == 2 and sections.read_only
+    assert scene.read_only and 'pillar' in scene.additional_constraints
+
+
+# ----- services -----------------------------------------------------------------------
+
+def test_pause_step_reset(harness):
+    sim, client = harness(scene='pillar', plant_hours_per_second=0.5, long_step_h=0.25)
+    first = client.markers[0]
+    client.spin_until(lambda: client.plant_time() > 0.2, 10.0, 'plant time to advance')
+
+    # ~/step is refused while running.
+    response = client.trigger(client.step)
+    assert not response.success and 'paused' in response.message
+
+    # Pause stops plant time.
+    assert client.set_paused(True).success
+    client.spin_until(lambda: client.state['state'] == 'paused', 5.0, 'paused')
+    paused_at = sim.simulation.plant_time_h
+    t_end = time.monotonic() + 0.5
+    client.spin_until(lambda: time.monotonic() > t_end, 2.0, 'half a second')
+    assert sim.simulation.plant_time_h == paused_at
+    assert client.plant_time() == pytest.approx(paused_at, rel=1e-5)
+
+    # Step: exactly one long step of long_step_h.
+    response = client.trigger(client.step)
+    assert response.success, response.message
+    assert sim.simulation.plant_time_h == pytest.approx(paused_at + 0.25, abs=1e-12)
+    client.spin_until(lambda: client.plant_time() == pytest.approx(paused_at + 0.25, rel=1e-5),
+                      5.0, 'the step on /diagnostics')
+    assert client.state['state'] == 'paused'
+
+    # Reset: back to the bloom, the mesh equals the first one.
+    n = len(client.markers)
+    response = client.trigger(client.reset)
+    assert response.success, response.message
+    client.spin_until(lambda: len(client.markers) > n, 5.0, 'the bloom marker')
+    assert sim.simulation.plant_time_h == 0.0
+    _, bloom = marker_points(first)
+    _, again = marker_points(client.markers[-1])
+    np.testing.assert_array_equal(again, bloom)
+
+    # Resume: plant time runs again, and the fade ends at end_time_h.
+    assert client.set(end_time_h=0.3)[0].successful
+    assert client.set_paused(False).success
+    client.spin_until(lambda: client.state.get('state') == 'finished', 20.0, 'finished')
+    assert client.plant_time() == pytest.approx(0.3)
+
+
+# ----- the process ----------------------------------------------------------------------
+
+def _wait_running(client, proc, timeout=START_TIMEOUT_S):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            out, err = proc.communicate()
+            pytest.fail(f'simulator exited early ({proc.returncode}):\n{err}')
+        client.executor.spin_once(timeout_sec=0.05)
+        if client.state.get('state') == 'running' and client.plant_time() > 0 \
+                and int(client.state.get('short_steps_last_frame', 0)) > 0:
+            return
+    pytest.fail('the simulator did not start stepping in time')
+
+
+def test_answers_within_100_ms_while_stepping(ros_env, client_context):
+    context, executor = client_context
+    proc = start(ros_env, 'asagao_ros.simulator_node')
+    try:
+        client = Client(context, executor)
+        _wait_running(client, proc)
+        client.wait_for_services()
+        param_s, service_s = [], []
+        for i in range(12):
+            # Each while the flower is being stepped (the fade runs for a minute).
+            begin = time.perf_counter()
+            result, = client.set(gamma_inner=0.6 if i % 2 else 0.7)
+            param_s.append(time.perf_counter() - begin)
+            assert result.successful, result.reason
+            begin = time.perf_counter()
+            response = client.trigger(client.step)     # refused: not paused
+            service_s.append(time.perf_counter() - begin)
+            assert not response.success
+            time.sleep(0.037)   # land at different phases of the frame
+        frames = [float(d['wall_per_frame_s']) for d in client.diagnostics[-20:]]
+        assert client.state['state'] == 'running'
+        print(f'\nparameter set: median {statistics.median(param_s) * 1e3:.1f} ms, '
+              f'max {max(param_s) * 1e3:.1f} ms; service call: median '
+              f'{statistics.median(service_s) * 1e3:.1f} ms, max {max(service_s) * 1e3:.1f} '
+              f'ms; frame wall median {statistics.median(frames) * 1e3:.1f} ms')
+        assert max(param_s) < 0.1, param_s
+        assert max(service_s) < 0.1, service_s
+    finally:
+        kill(proc)
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_ends_with_exit_0_and_no_traceback(ros_env, client_context, sig):
+    context, executor = client_context
+    proc = start(ros_env, 'asagao_ros.simulator_node', '-p', 'scene:=pillar')
+    try:
+        client = Client(context, executor)
+        _wait_running(client, proc)
+        code, out, err = stop(proc, sig)
+        assert code == 0, err
+        assert 'Traceback' not in err + out, err
+    finally:
+        kill(proc)
+
+
+def test_bad_start_up_value_is_one_line_and_exit_2(ros_env):
+    proc = start(ros_env, 'asagao_ros.simulator_node', '-p', 'scene:=pillar',
+                 '-p', 'tau_s:=0.001')
+    try:
+        out, err = proc.communicate(timeout=START_TIMEOUT_S)
+        assert proc.returncode == 2, err
+        assert 'asagao_sim: error: tau_s' in err and 'unstable' in err, err
+        assert 'Traceback' not in err
+    finally:
+        kill(proc)
+
+
+# ----- run_all --------------------------------------------------------------------------
+
+def _read_mcap(path):
+    """({topic: Channel}, {topic: message count}) from a closed MCAP file."""
+    from mcap.reader import make_reader
+    with open(path, 'rb') as f:
+        summary = make_reader(f).get_summary()
+    channels = summary.channels
+    topics = {c.topic: c for c in channels.values()}
+    counts = {c.topic: summary.statistics.channel_message_counts.get(cid, 0)
+              for cid, c in channels.items()}
+    return topics, counts
+
+
+def _read_lines(stream, lines):
+    for line in stream:
+        lines.append(line)
+
+
+def test_run_all_records_and_stops_on_sigint(ros_env, tmp_path):
+    output = tmp_path / 'run.mcap'
+    proc = start(ros_env, 'asagao_ros.run_all',
+                 args=('--params-file', 'params/pillar.yaml', '--output', str(output)))
+    out, err = [], []
+    readers = [threading.Thread(target=_read_lines, args=(proc.stdout, out), daemon=True),
+               threading.Thread(target=_read_lines, args=(proc.stderr, err), daemon=True)]
+    for reader in readers:
+        reader.start()
+    try:
+        # Wait until the recorder records the flower and the fade runs for a while.
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline and proc.poll() is None \
+                and not any('recording /asagao/flower' in line for line in err):
+            time.sleep(0.1)
+        assert proc.poll() is None, ''.join(err)
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=40.0)
+        for reader in readers:
+            reader.join(timeout=5.0)
+        text = ''.join(out + err)
+        assert proc.returncode == 0, text
+        assert 'Traceback' not in text, text
+        assert f'recording to {output}' in ''.join(out)
+        topics, counts = _read_mcap(output)
+        assert topics['/asagao/flower'].message_encoding == 'cdr'
+        # The simulator held the bloom until the recorder subscribed: ~2 s at 10 Hz.
+        assert counts['/asagao/flower'] >= 10 and counts['/diagnostics'] >= 10, counts
+    finally:
+        kill(proc)
+
+
+def test_run_all_ends_by_itself_when_the_fade_finishes(ros_env, tmp_path):
+    output = tmp_path / 'fade.mcap'
+    # A short fade (0.5 h of plant time in 1 s) ends before any contact, so it settles fast.
+    proc = start(ros_env, 'asagao_ros.run_all',
+                 args=('--params-file', 'params/pillar.yaml', '--output', str(output),
+                       '--param', 'plant_hours_per_second:=0.5', '--param', 'end_time_h:=0.5'))
+    try:
+        out, err = proc.communicate(timeout=90.0)
+        assert proc.returncode == 0, err
+        assert 'the fade is finished' in out + err, out + err
+        topics, counts = _read_mcap(output)
+        assert counts['/asagao/flower'] >= 5, counts
+    finally:
+        kill(proc)
