@@ -99,7 +99,13 @@ def _num(value):
 
 
 def _cfg(name, unit, doc, apply, range=None, choices=()):
-    """A row for the SimConfig field ``name`` with its default taken from SimConfig()."""
+    """A row for the SimConfig field ``name`` with its default taken from SimConfig().
+
+    None if SimConfig has no such field (then the row is left out, and the table test
+    names the mismatch instead of every import failing).
+    """
+    if not hasattr(_CFG, name):
+        return None
     default = getattr(_CFG, name)
     kind = {bool: BOOL, int: INTEGER, float: DOUBLE, str: STRING}[type(default)]
     return ParamSpec(name, kind, default, unit, doc, apply, range, choices, config=True)
@@ -189,7 +195,7 @@ PARAMETERS = (
     _cfg('audit_crossings', '', 'Count face crossings in every short step (slow; for '
          'checking the collision handling)', RESET),
     # --- the node ---------------------------------------------------------------------
-    ParamSpec('frame_id', STRING, 'asagao', '', 'header.frame_id of the Marker; the flower '
+    ParamSpec('frame_id', STRING, 'asagao', '', 'Frame of the Marker (header.frame_id); the flower '
               'axis is +z of this frame (REP 103)', LIVE),
     ParamSpec('marker_ns', STRING, 'asagao', '', 'Marker namespace', LIVE),
     ParamSpec('marker_id', INTEGER, 0, '', 'Marker id', LIVE, (0, 2**31 - 1, 1)),
@@ -210,7 +216,7 @@ PARAMETERS = (
               'steps (estimated from the last frame\'s cost per step); 0 = only '
               'max_short_steps_per_frame limits it', LIVE, (0.0, 10.0, 0.0)),
     ParamSpec('penetration_check_period_s', DOUBLE, 1.0, 's', 'How often the independent '
-              'penetration count on /diagnostics is recomputed (it costs ~15 ms for the '
+              'penetration count on /diagnostics is recomputed (tens of ms for the '
               'flower); 0 = never', LIVE, (0.0, 3600.0, 0.0)),
     ParamSpec('start_paused', BOOL, False, '', 'Start with plant time paused (resume with '
               '~/pause data: false)', STARTUP),
@@ -221,6 +227,7 @@ PARAMETERS = (
               'after the state becomes finished', LIVE),
 )
 
+PARAMETERS = tuple(spec for spec in PARAMETERS if spec is not None)
 PARAMETERS_BY_NAME = {spec.name: spec for spec in PARAMETERS}
 CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(SimConfig))
 
@@ -301,3 +308,34 @@ def markdown_line(spec):
 def markdown_parameters():
     """The Parameters section body of msg_docs/asagao_sim.md, one line per parameter."""
     return '\n'.join(markdown_line(spec) for spec in PARAMETERS) + '\n'
+
+
+BEGIN_MARK = '<!-- parameters: generated from asagao_ros/core/parameters.py; do not edit -->'
+END_MARK = '<!-- end of parameters -->'
+
+
+def msg_docs_section(text):
+    """The generated parameter lines of a msg_docs text (between the two marks)."""
+    start = text.index(BEGIN_MARK) + len(BEGIN_MARK)
+    return text[start:text.index(END_MARK, start)].strip('\n') + '\n'
+
+
+def update_msg_docs(path):
+    """Rewrite the parameter lines of the msg_docs file at ``path`` from the table."""
+    with open(path, encoding='utf-8') as f:
+        text = f.read()
+    start = text.index(BEGIN_MARK) + len(BEGIN_MARK)
+    end = text.index(END_MARK, start)
+    text = text[:start] + '\n' + markdown_parameters() + text[end:]
+    with open(path, 'w', encoding='utf-8') as f:
+        f.write(text)
+
+
+if __name__ == '__main__':
+    # python -m asagao_ros.core.parameters [msg_docs/asagao_sim.md]: print the lines, or
+    # rewrite them in place.
+    import sys
+    if len(sys.argv) > 1:
+        update_msg_docs(sys.argv[1])
+    else:
+        sys.stdout.write(markdown_parameters())
