@@ -69,11 +69,14 @@ TOPICS = (
     (PARAMETER_EVENTS_TOPIC, 'rcl_interfaces/msg/ParameterEvent', PARAMETER_EVENTS_QOS),
 )
 
-# A long step runs in slices of this many short steps, so that a SIGINT is noticed and the
-# progress bar moves while the core grinds through a long step. Slicing only re-enters the
-# core's loop (positions, velocities and the collision state carry over; the candidate
-# lists are rebuilt at each entry); a fixed count keeps a render reproducible.
+# A long step runs in slices of short steps, so that a SIGINT is noticed and the progress
+# bar moves while the core grinds through a long step: at most SLICE_SHORT_STEPS, fewer
+# when steps are dear (contacts), aiming at SLICE_WALL_S of wall time per slice. Slicing only
+# re-enters the core's loop: positions, velocities and the collision state carry over (the
+# candidate lists are rebuilt at each entry). While steps are cheap the slices have the fixed
+# size, so a render is reproducible.
 SLICE_SHORT_STEPS = 2000
+SLICE_WALL_S = 0.5
 
 # Node names a params file may use for the simulator (``ros2 run ... --params-file``).
 _NODE_KEYS = ('/**', 'asagao', '/asagao')
@@ -212,14 +215,31 @@ def _split(stamp):
     return stamp // 1_000_000_000, stamp % 1_000_000_000
 
 
-def _long_step(sim, hours, cap, stop, on_slice):
+class _Slicer:
+    """Slice sizes for :func:`_long_step`, from the measured cost of a short step."""
+
+    # The first slice is short: it measures the cost before a long slice is risked.
+    FIRST_STEPS = 100
+
+    def __init__(self):
+        self.steps = self.FIRST_STEPS
+
+    def update(self, report):
+        if report.short_steps > 0 and report.wall_s > 0:
+            cost = report.wall_s / report.short_steps
+            self.steps = max(1, min(SLICE_SHORT_STEPS, int(SLICE_WALL_S / cost)))
+
+
+def _long_step(sim, hours, cap, stop, on_slice, slicer):
     """One long step of ``hours`` [h], relaxed in slices; a merged LongStepReport."""
-    first = sim.long_step(hours, max_short_steps=min(cap, SLICE_SHORT_STEPS))
+    first = sim.long_step(hours, max_short_steps=min(cap, slicer.steps))
+    slicer.update(first)
     reports = [first]
     steps = first.short_steps
     while not reports[-1].settled and steps < cap and not stop():
         on_slice(steps)
-        more = sim.relax(max_short_steps=min(SLICE_SHORT_STEPS, cap - steps))
+        more = sim.relax(max_short_steps=min(slicer.steps, cap - steps))
+        slicer.update(more)
         reports.append(more)
         steps += more.short_steps
         if more.short_steps == 0:
@@ -258,11 +278,13 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
                     ('plant_hours_per_second', f'{rate:.6g}')]
     index = 0
     report = None
+    slicer = _Slicer()
     while True:
         begin = time.perf_counter()
         if index > 0:
             hours = min(step_h, end_hours - sim.plant_time_h)
-            report = _long_step(sim, hours, cap, stop, lambda s, i=index: on_progress(i, s))
+            report = _long_step(sim, hours, cap, stop, lambda s, i=index: on_progress(i, s),
+                                slicer)
             if stop() and not report.settled and not report.hit_cap:
                 return      # interrupted inside this long step: no half-relaxed frame
             remaining -= 1
@@ -444,6 +466,9 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
                          log_time_ns=frame.stamp_ns, publish_time_ns=frame.stamp_ns)
             writer.write(channels[DIAGNOSTICS_TOPIC], serialize_message(frame.diagnostics),
                          log_time_ns=frame.stamp_ns, publish_time_ns=frame.stamp_ns)
+            # Each frame is its own chunk on disk at once (a frame is ~0.3 MB, so zstd still
+            # has plenty to work with): a render killed with SIGKILL loses no finished frame.
+            writer.flush()
             frames += 1
             plant_h = frame.plant_time_h
             if frame.report is not None:

@@ -295,11 +295,11 @@ def test_unwritable_output_refused_at_start(tmp_path, where):
     assert time.monotonic() - began < 60
 
 
-def test_sigint_closes_the_file_with_its_summary(tmp_path):
-    path = tmp_path / 'interrupted.mcap'
+def _start_and_wait_for_bloom(path, domain):
+    """Start a long render; return (process, stderr chunks) once the bloom is written."""
     proc = subprocess.Popen(
         [sys.executable, '-m', 'asagao_ros.render', '--output', str(path),
-         '--end-hours', '100'], cwd=REPO, env=_env(95), stdout=subprocess.PIPE,
+         '--end-hours', '100'], cwd=REPO, env=_env(domain), stdout=subprocess.PIPE,
         stderr=subprocess.PIPE)
     seen = threading.Event()
     err = []
@@ -307,19 +307,28 @@ def test_sigint_closes_the_file_with_its_summary(tmp_path):
     def watch():
         for chunk in iter(lambda: proc.stderr.read1(256), b''):
             err.append(chunk)
-            if b'bloom' in b''.join(err):
+            # The bar is redrawn (a second '\r') once the bloom frame is in the file.
+            data = b''.join(err)
+            if b'bloom' in data and data.count(b'\r') >= 2:
                 seen.set()
-    reader = threading.Thread(target=watch, daemon=True)
-    reader.start()
+    threading.Thread(target=watch, daemon=True).start()
+    if not seen.wait(120):
+        proc.kill()
+        proc.wait()
+        pytest.fail('no progress: ' + b''.join(err).decode(errors='replace'))
+    return proc, err
+
+
+def test_sigint_closes_the_file_with_its_summary(tmp_path):
+    path = tmp_path / 'interrupted.mcap'
+    proc, err = _start_and_wait_for_bloom(path, 95)
     try:
-        assert seen.wait(120), b''.join(err).decode(errors='replace')
-        time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
-    reader.join(5)
+            proc.wait()
     assert proc.returncode == 130, b''.join(err).decode(errors='replace')
     assert b'interrupted' in out
     _, summary, metadata, messages = _read(path)
@@ -328,6 +337,20 @@ def test_sigint_closes_the_file_with_its_summary(tmp_path):
     markers = [m for _, c, m in messages if c.topic == '/asagao/flower']
     assert 1 <= len(markers) < 201
     assert b'Traceback' not in b''.join(err)
+
+
+def test_sigkill_keeps_every_finished_frame(tmp_path):
+    from asagao_ros.recording import read_messages, recover
+    path = tmp_path / 'killed.mcap'
+    proc, _ = _start_and_wait_for_bloom(path, 99)
+    proc.kill()
+    proc.wait()
+    fixed = tmp_path / 'fixed.mcap'
+    count = recover(path, fixed)
+    topics = [topic for topic, *_ in read_messages(fixed)]
+    # The parameter event and at least the bloom's Marker and diagnostics.
+    assert count == len(topics) >= 3
+    assert topics[:3] == ['/parameter_events', '/asagao/flower', '/diagnostics']
 
 
 # --------------------------------------------------------------------------------------
