@@ -325,6 +325,7 @@ class AsagaoSimulator(Node):
         self._frame_steps = 0
         self._diverged = False
         self._finished = False
+        self._end_reached_at = None
         self._dirty = True
         self._wall_per_frame_s = 0.0
         self._realtime_factor = 0.0
@@ -378,7 +379,8 @@ class AsagaoSimulator(Node):
             # The check used this frame's budget: step in the next frame, with the
             # plant time of both (so no plant time is lost, and no frame runs long).
             pass
-        elif not self._diverged and (self._deferred_h > 0 or not self._settled):
+        elif not self._diverged and (self._deferred_h > 0
+                                     or not (self._settled or self._finished)):
             deferred_h, self._deferred_h = self._deferred_h, 0.0
             self._advance(deferred_h, start)
         self._update_finished()
@@ -441,9 +443,23 @@ class AsagaoSimulator(Node):
     def _update_finished(self):
         plant = self._sim.plant_time_h
         end = self._values['end_time_h']
-        finished = not self._diverged and self._settled and plant >= end - 1e-9
+        at_end = not self._diverged and plant >= end - 1e-9
+        if not at_end:
+            self._end_reached_at = None
+        elif self._end_reached_at is None:
+            self._end_reached_at = time.monotonic()
+        timeout_s = self._values['settle_timeout_s']
+        timed_out = at_end and not self._settled and timeout_s > 0 and \
+            time.monotonic() - self._end_reached_at >= timeout_s
+        finished = at_end and (self._settled or timed_out)
         if finished and not self._finished:
-            self.get_logger().info(f'the fade is finished at plant time {plant:.6g} h')
+            if timed_out:
+                self.get_logger().warning(
+                    f'not settled {timeout_s:g} s after reaching end_time_h (last move '
+                    f'{self._last_report.last_move_m:.3g} m per short step); the fade is '
+                    f'finished anyway at plant time {plant:.6g} h')
+            else:
+                self.get_logger().info(f'the fade is finished at plant time {plant:.6g} h')
         self._finished = finished
         if finished and self._values['exit_on_finish'] and self.state == diagnostics.FINISHED \
                 and self._exit_at is None:

@@ -210,6 +210,10 @@ PARAMETERS = (
     ParamSpec('end_time_h', DOUBLE, _CFG.fade_duration_h, 'h', 'Plant time at which the '
               'fade ends: plant time stops there, and once the flower has settled the '
               'state is finished', LIVE, (0.001, 10000.0, 0.0)),
+    ParamSpec('settle_timeout_s', DOUBLE, 120.0, 's', 'Longest wall time the flower may '
+              'take to settle once plant time reached end_time_h; after it the fade counts '
+              'as finished anyway (with a warning); 0 = wait as long as it takes', LIVE,
+              (0.0, 86400.0, 0.0)),
     ParamSpec('max_short_steps_per_frame', INTEGER, 2000, '', 'Most short steps in one '
               'frame, so the executor is never starved', LIVE, (1, 10000000, 1)),
     ParamSpec('frame_budget_s', DOUBLE, 0.025, 's', 'Wall time one frame may spend on short '
