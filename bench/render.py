@@ -9,7 +9,11 @@ run), and reports the medians:
 * ``render_wall_s``: inside the command, scene build + fade + file (the render's own clock);
 * ``build_s``: of that, building the scene (the bloom's relaxation);
 * ``frames``, ``bytes``, ``frames_per_s`` (frames / render_wall_s), ``short_steps``,
-  ``hit_cap_frames`` (long steps that ended at the short-step cap, not at rest).
+  ``hit_cap_frames`` (long steps that ended at the short-step cap, not at rest);
+* ``complete`` (no long step capped) and ``under_target`` (complete and under 10 s).
+
+``--max-short-steps 1`` measures the renderer itself (scene build, encoding, penetration
+checks, file) with almost no physics.
 
 Target (issue 4): the whole fade of the default scene in under 10 s. ``--json`` prints only
 the JSON object. ``--max-short-steps`` / ``--params`` / ``--end-hours`` pass through, e.g.
@@ -95,7 +99,9 @@ def main(argv=None):
     }
     result['frames_per_s'] = result['frames'] / result['render_wall_s']
     result['target_s'] = TARGET_S
-    result['under_target'] = result['command_wall_s'] < TARGET_S
+    # The target is about the real fade: a run whose long steps ended at a cap is not one.
+    result['complete'] = result['hit_cap_frames'] == 0
+    result['under_target'] = result['complete'] and result['command_wall_s'] < TARGET_S
     if args.json:
         print(json.dumps(result))
     else:
@@ -107,7 +113,8 @@ def main(argv=None):
               f"{result['frames']} frames, {result['bytes'] / 1e6:.2f} MB, "
               f"{result['frames_per_s']:.2f} frames/s; {result['short_steps']} short steps, "
               f"{result['hit_cap_frames']} long steps at the cap; target < {TARGET_S:g} s: "
-              f"{'met' if result['under_target'] else 'NOT met'}")
+              + ('met' if result['under_target'] else
+                 'NOT met' if result['complete'] else 'n/a (long steps capped)'))
     return 0
 
 
