@@ -130,6 +130,13 @@ class AsagaoSimulator(Node):
 
     # ----- parameters ---------------------------------------------------------------
     def _declare_table(self):
+        # Start-up overrides (-p, --params-file) get the pre-set rule too: an integer for
+        # a double (`-p publish_rate_hz:=5`) is that double, not a type error. rclpy
+        # keeps them in a private dict; without it the rule simply does not apply.
+        overrides = getattr(self, '_parameter_overrides', None)
+        if isinstance(overrides, dict):
+            for param in self._pre_set_parameters(list(overrides.values())):
+                overrides[param.name] = param
         values = {}
         for spec in table.PARAMETERS:
             default = spec.default
@@ -236,7 +243,8 @@ class AsagaoSimulator(Node):
             value = _plain(param.value)
             self._values[param.name] = value
             if param.name in ('gamma_inner', 'gamma_outer'):
-                gammas[param.name] = value
+                if value != getattr(self._sim.config, param.name):
+                    gammas[param.name] = value
             elif param.name in _LIVE_CONFIG:
                 self._sim.config = self._sim.config.replace(**{param.name: value})
             elif param.name == 'publish_rate_hz':

@@ -403,7 +403,9 @@ def test_answers_within_100_ms_while_stepping(ros_env, client_context):
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signal_ends_with_exit_0_and_no_traceback(ros_env, client_context, sig):
     context, executor = client_context
-    proc = start(ros_env, 'asagao_ros.simulator_node', '-p', 'scene:=pillar')
+    # An integer for a double at start-up is accepted as well (publish_rate_hz:=20).
+    proc = start(ros_env, 'asagao_ros.simulator_node', '-p', 'scene:=pillar',
+                 '-p', 'publish_rate_hz:=20')
     try:
         client = Client(context, executor)
         _wait_running(client, proc)
