@@ -210,7 +210,8 @@ def test_flower_markers_from_the_default_scene(harness):
     assert len(later.points) == 7500 and np.all(np.isfinite(points1))
     assert np.max(np.abs(points1 - points0)) > 1e-7
     assert client.state['state'] == 'running'
-    assert int(client.state['short_steps_last_frame']) > 0
+    # Stepping (a frame that recounts penetrations may skip its steps).
+    assert any(int(d['short_steps_last_frame']) > 0 for d in client.diagnostics[-5:])
     assert later.header.stamp.sec * 10**9 + later.header.stamp.nanosec > \
         first.header.stamp.sec * 10**9 + first.header.stamp.nanosec
 
@@ -385,7 +386,9 @@ def test_answers_within_100_ms_while_stepping(ros_env, client_context):
             service_s.append(time.perf_counter() - begin)
             assert not response.success
             time.sleep(0.037)   # land at different phases of the frame
-        frames = [float(d['wall_per_frame_s']) for d in client.diagnostics[-20:]]
+        frames = [float(d['wall_per_frame_s']) for d in client.diagnostics[-30:]]
+        print('\nparam', [round(v * 1e3) for v in param_s], 'service',
+              [round(v * 1e3) for v in service_s], 'frames', [round(v * 1e3) for v in frames])
         assert client.state['state'] == 'running'
         print(f'\nparameter set: median {statistics.median(param_s) * 1e3:.1f} ms, '
               f'max {max(param_s) * 1e3:.1f} ms; service call: median '
