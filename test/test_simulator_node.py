@@ -307,6 +307,20 @@ def test_parameter_validation_through_the_services(harness):
     assert scene.read_only and 'pillar' in scene.additional_constraints
 
 
+def test_gamma_refused_with_the_cores_stability_reason(harness):
+    # Close to the stability bound, a larger gamma_inner makes tau_s unstable: the core's
+    # check refuses it (through on-set, without touching the running flower).
+    sim, client = harness(scene='pillar', tau_s=5.4e-4, start_paused=True)
+    result, = client.set(gamma_inner=0.9)
+    assert not result.successful
+    assert 'unstable for the new gammas' in result.reason and 'stays 0.7' in result.reason
+    assert sim.simulation.config.gamma_inner == 0.7
+    assert client.get('gamma_inner').double_value == 0.7
+    result, = client.set(gamma_inner=0.5)
+    assert result.successful, result.reason
+    assert sim.simulation.config.gamma_inner == 0.5
+
+
 # ----- services -----------------------------------------------------------------------
 
 def test_pause_step_reset(harness):
