@@ -76,6 +76,7 @@ TOPICS = (
 # candidate lists are rebuilt at each entry). While steps are cheap the slices have the fixed
 # size, so a render is reproducible.
 SLICE_SHORT_STEPS = 2000
+SLICE_MIN_STEPS = 10
 SLICE_WALL_S = 0.5
 
 # Node names a params file may use for the simulator (``ros2 run ... --params-file``).
@@ -216,7 +217,12 @@ def _split(stamp):
 
 
 class _Slicer:
-    """Slice sizes for :func:`_long_step`, from the measured cost of a short step."""
+    """Slice sizes for :func:`_long_step`, from the measured cost of a short step.
+
+    Aims at SLICE_WALL_S a slice, never more than SLICE_SHORT_STEPS nor fewer than
+    SLICE_MIN_STEPS (each entry into the core has a fixed cost, the candidate lists), and
+    changes by at most a factor 4 per slice, so one odd step does not swing it.
+    """
 
     # The first slice is short: it measures the cost before a long slice is risked.
     FIRST_STEPS = 100
@@ -226,8 +232,10 @@ class _Slicer:
 
     def update(self, report):
         if report.short_steps > 0 and report.wall_s > 0:
-            cost = report.wall_s / report.short_steps
-            self.steps = max(1, min(SLICE_SHORT_STEPS, int(SLICE_WALL_S / cost)))
+            wanted = int(SLICE_WALL_S * report.short_steps / report.wall_s)
+            low = max(SLICE_MIN_STEPS, self.steps // 4)
+            high = min(SLICE_SHORT_STEPS, self.steps * 4)
+            self.steps = max(low, min(high, wanted))
 
 
 def _long_step(sim, hours, cap, stop, on_slice, slicer):
