@@ -24,6 +24,7 @@ import io
 import math
 import os
 import sys
+import time
 
 import numpy as np
 
@@ -194,7 +195,6 @@ def frames_from_run(*, overrides=None, hours=None, end_hours=None, max_short_ste
     from asagao_ros import render
     from asagao_ros.core import Simulation
     from asagao_ros.core import parameters as table
-    import time
     values = render.parameter_values(overrides)
     cfg = table.config_from_values(values)
     if end_hours is None:
@@ -299,7 +299,8 @@ def _save_png(fig, path, *, palette):
     rgba = np.asarray(fig.canvas.buffer_rgba())
     image = Image.fromarray(rgba[:, :, :3].copy())
     if palette:
-        image = image.quantize(colors=255, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+        image = image.quantize(colors=255, method=Image.Quantize.MEDIANCUT,
+                               dither=Image.Dither.NONE)
     buffer = io.BytesIO()
     image.save(buffer, format='PNG', optimize=True)
     with open(path, 'wb') as f:
