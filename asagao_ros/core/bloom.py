@@ -16,6 +16,8 @@ import numpy as np
 
 from .topology import BETWEEN, INNER, OUTER, PILLAR_CORNERS
 
+BETWEEN_SHARE = 0.5
+
 
 def upright_pillar_positions(topology, *, height_m, width_base_m, width_tip_m,
                              thickness_base_m, thickness_tip_m, node_offset=0):
@@ -41,11 +43,15 @@ def bloom_rest_factors(topology, spring_subset, *, outer_contraction, profile_ex
     idx = topology.spring_indices[spring_subset]
     sections = topology.node_section[idx].mean(axis=1) / topology.sections
     shrink = outer_contraction * sections ** profile_exponent
-    layer = topology.spring_layer[spring_subset]
+    layer = topology.spring_layer[spring_subset].copy()
+    # Only springs that run along the rib (joining two cross-sections) bend it; shrinking
+    # the outer face's width as well would curl the rib across and, where the contraction
+    # grows along the rib, tip its lower half inward.
+    secs = topology.node_section[idx]
+    layer[secs[:, 0] == secs[:, 1]] = INNER
     factor = np.ones(idx.shape[0])
     factor[layer == OUTER] -= shrink[layer == OUTER]
-    factor[layer == BETWEEN] -= 0.5 * shrink[layer == BETWEEN]
-    assert np.all(factor[layer == INNER] == 1.0)
+    factor[layer == BETWEEN] -= BETWEEN_SHARE * shrink[layer == BETWEEN]
     return factor
 
 

@@ -23,6 +23,8 @@ from numba import njit
 
 @njit(cache=True, inline='always')
 def _is_excluded(i, tri, nbr_ptr, nbr_idx):
+    # A node's own faces and its spring neighbours' faces touch it by construction (the
+    # membrane's cells near the base are narrower than the contact thickness).
     for c in range(3):
         a = tri[c]
         if a == i:
@@ -175,37 +177,62 @@ def _crossing(x_start, x, i, tri, hit):
     hit[3] = nz
     hit[4] = d_end
     hit[5] = 1.0 if d_start > 0.0 else -1.0
+    hit[6] = u
+    hit[7] = w
     return True
 
 
 @njit(cache=True)
-def resolve_contacts(x_start, x, v, pair_node, pair_tri, triangles, offset, contact_flags):
+def resolve_contacts(x_start, x, v, pair_node, pair_tri, triangles, offset, contact_flags,
+                     inv_mass):
     """Put every node that crossed a candidate face back on it (paper Fig. 7).
 
-    Pairs are grouped by node (as built); for each node the earliest crossing wins.
-    ``contact_flags`` [node_count] int8 is set to 1 for nodes in contact this step.
-    Returns the number of nodes moved back.
+    Pairs are grouped by node (as built); for each node the earliest crossing wins. The
+    correction is shared between the node and the face's corners by inverse mass
+    ``inv_mass`` [node_count] (0 for fixed nodes) and barycentric weight: the paper moves
+    only the node, but then a face pressed against a node keeps moving and carries the
+    node with it, and the long step never settles. ``contact_flags`` [node_count] int8 is
+    set to 1 for nodes in contact this step. Returns the number of nodes moved back.
     """
-    hit = np.empty(6)
-    best = np.empty(6)
+    hit = np.empty(8)
+    best = np.empty(8)
     moved = 0
     p = 0
     n_pairs = pair_node.shape[0]
     while p < n_pairs:
         i = pair_node[p]
         found = False
+        best_f = -1
         while p < n_pairs and pair_node[p] == i:
             if _crossing(x_start, x, i, triangles[pair_tri[p]], hit):
                 if not found or hit[0] < best[0]:
                     best[:] = hit
+                    best_f = pair_tri[p]
                     found = True
             p += 1
         if found:
             nx, ny, nz = best[1], best[2], best[3]
+            tri = triangles[best_f]
+            # Relative move needed along n, node against the face point.
             shift = best[4] - best[5] * offset
-            x[i, 0] -= shift * nx
-            x[i, 1] -= shift * ny
-            x[i, 2] -= shift * nz
+            bu, bw = best[6], best[7]
+            ba = 1.0 - bu - bw
+            denom = (inv_mass[i] + ba * ba * inv_mass[tri[0]] + bu * bu * inv_mass[tri[1]]
+                     + bw * bw * inv_mass[tri[2]])
+            if denom <= 0.0:
+                continue
+            lam = shift / denom
+            g = inv_mass[i] * lam
+            x[i, 0] -= g * nx
+            x[i, 1] -= g * ny
+            x[i, 2] -= g * nz
+            for c in range(3):
+                corner = tri[c]
+                weight = ba if c == 0 else (bu if c == 1 else bw)
+                h = weight * inv_mass[corner] * lam
+                x[corner, 0] += h * nx
+                x[corner, 1] += h * ny
+                x[corner, 2] += h * nz
             vn = v[i, 0] * nx + v[i, 1] * ny + v[i, 2] * nz
             v[i, 0] -= vn * nx
             v[i, 1] -= vn * ny
@@ -213,6 +240,80 @@ def resolve_contacts(x_start, x, v, pair_node, pair_tri, triangles, offset, cont
             contact_flags[i] = 1
             moved += 1
     return moved
+
+
+@njit(cache=True)
+def contact_forces(x, force, pair_node, pair_tri, triangles, thickness, stiffness):
+    """Add penalty forces [N] of the resting contacts to ``force``; return how many.
+
+    A node closer than ``thickness`` [m] to a candidate face, with its foot point on the
+    face, is pushed away along the normal with ``stiffness`` [N/m] x the overlap, and the
+    face's corners take the reaction by barycentric weight (momentum is conserved). This is
+    what lets a curled tip come to rest on the petal: the paper's projection alone (Fig. 7)
+    moves the node but never the face, so the two would keep pushing at each other.
+    """
+    active = 0
+    for p in range(pair_node.shape[0]):
+        i = pair_node[p]
+        tri = triangles[pair_tri[p]]
+        a, b, c = tri[0], tri[1], tri[2]
+        e1x = x[b, 0] - x[a, 0]
+        e1y = x[b, 1] - x[a, 1]
+        e1z = x[b, 2] - x[a, 2]
+        e2x = x[c, 0] - x[a, 0]
+        e2y = x[c, 1] - x[a, 1]
+        e2z = x[c, 2] - x[a, 2]
+        nx = e1y * e2z - e1z * e2y
+        ny = e1z * e2x - e1x * e2z
+        nz = e1x * e2y - e1y * e2x
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if nn == 0.0:
+            continue
+        nx /= nn
+        ny /= nn
+        nz /= nn
+        px = x[i, 0] - x[a, 0]
+        py = x[i, 1] - x[a, 1]
+        pz = x[i, 2] - x[a, 2]
+        d = px * nx + py * ny + pz * nz
+        overlap = thickness - abs(d)
+        if overlap <= 0.0:
+            continue
+        fx = px - d * nx
+        fy = py - d * ny
+        fz = pz - d * nz
+        d00 = e1x * e1x + e1y * e1y + e1z * e1z
+        d01 = e1x * e2x + e1y * e2y + e1z * e2z
+        d11 = e2x * e2x + e2y * e2y + e2z * e2z
+        d20 = fx * e1x + fy * e1y + fz * e1z
+        d21 = fx * e2x + fy * e2y + fz * e2z
+        det = d00 * d11 - d01 * d01
+        if det <= 0.0:
+            continue
+        u = (d11 * d20 - d01 * d21) / det
+        w = (d00 * d21 - d01 * d20) / det
+        if u < 0.0 or w < 0.0 or u + w > 1.0:
+            continue
+        side = 1.0 if d >= 0.0 else -1.0
+        mag = stiffness * overlap * side
+        active += 1
+        gx = mag * nx
+        gy = mag * ny
+        gz = mag * nz
+        force[i, 0] += gx
+        force[i, 1] += gy
+        force[i, 2] += gz
+        wa = 1.0 - u - w
+        force[a, 0] -= wa * gx
+        force[a, 1] -= wa * gy
+        force[a, 2] -= wa * gz
+        force[b, 0] -= u * gx
+        force[b, 1] -= u * gy
+        force[b, 2] -= u * gz
+        force[c, 0] -= w * gx
+        force[c, 1] -= w * gy
+        force[c, 2] -= w * gz
+    return active
 
 
 @njit(cache=True)
@@ -224,7 +325,7 @@ def count_crossings(x_start, x, nodes, triangles, nbr_ptr, nbr_idx):
     """
     zlo, zhi = triangle_z_ranges(x_start, triangles)
     zlo2, zhi2 = triangle_z_ranges(x, triangles)
-    hit = np.empty(6)
+    hit = np.empty(8)
     crossings = 0
     for n in range(nodes.shape[0]):
         i = nodes[n]

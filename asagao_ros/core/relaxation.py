@@ -11,8 +11,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .collision import (build_candidate_pairs, clamp_to_base_plane, count_crossings,
-                        resolve_contacts)
+from .collision import (build_candidate_pairs, clamp_to_base_plane, contact_forces,
+                        count_crossings, resolve_contacts)
 from .kernels import integrate, spring_forces
 
 # Indices into the persistent int64 collision state array.
@@ -29,9 +29,10 @@ SCOPE_NONE, SCOPE_TIPS_FIRST, SCOPE_ALL = 0, 1, 2
 
 @njit(cache=True)
 def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, spring_j,
-          spring_k, spring_rest, gravity_force, decay, drift, gain, vgain, delta_x,
+          spring_k, spring_rest, gravity_force, inv_mass, decay, drift, gain, vgain, delta_x,
           max_steps, scope, use_axis_window, triangles, nbr_ptr, nbr_idx, tip_nodes,
-          collision_state, margin, offset, base_z, audit):
+          collision_state, margin, offset, base_z, audit, contact_thickness,
+          contact_stiffness):
     """Run short steps until stable or ``max_steps``; positions/velocities change in place.
 
     Returns a float64 array of STAT_SIZE: steps taken, settled (1/0), node contacts
@@ -42,7 +43,9 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
     pair_node = np.empty(0, dtype=np.int32)
     pair_tri = np.empty(0, dtype=np.int32)
     need_build = scope != SCOPE_NONE
-    half_margin2 = 0.25 * margin * margin
+    # Rebuild once a node has moved (margin - thickness) / 2: until then no node and face
+    # outside the lists can have come within the contact thickness of each other.
+    half_margin2 = 0.25 * (margin - contact_thickness) ** 2
     largest = math.inf
     steps = 0
     while steps < max_steps:
@@ -64,19 +67,33 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
             x_start[i, 1] = x[i, 1]
             x_start[i, 2] = x[i, 2]
         spring_forces(x, spring_i, spring_j, spring_k, spring_rest, gravity_force, force)
+        if scope != SCOPE_NONE and pair_node.shape[0] > 0 and contact_stiffness > 0.0:
+            resting = contact_forces(x, force, pair_node, pair_tri, triangles,
+                                     contact_thickness, contact_stiffness)
+            if resting > 0 and collision_state[0] == 0:
+                collision_state[0] = 1
+                if scope == SCOPE_TIPS_FIRST:
+                    need_build = True
         largest = integrate(x, v, force, free_nodes, decay, drift, gain, vgain)
+        # The base plane first, so that the face response has the last word.
+        base = clamp_to_base_plane(x, v, free_nodes, base_z, offset)
+        stats[STAT_BASE_CONTACTS] += base
         touched = 0
         if scope != SCOPE_NONE and pair_node.shape[0] > 0:
-            touched = resolve_contacts(x_start, x, v, pair_node, pair_tri, triangles, offset,
-                                       contact_flags)
+            # A node put back on one face can still be across a neighbouring one (a fold,
+            # a shared edge): a few passes settle that.
+            for _ in range(3):
+                moved = resolve_contacts(x_start, x, v, pair_node, pair_tri, triangles,
+                                         offset, contact_flags, inv_mass)
+                touched += moved
+                if moved == 0:
+                    break
             if touched > 0:
                 stats[STAT_CONTACTS] += touched
                 if collision_state[0] == 0:
                     collision_state[0] = 1
                     if scope == SCOPE_TIPS_FIRST:
                         need_build = True  # from now on every free node is a candidate
-        base = clamp_to_base_plane(x, v, free_nodes, base_z, offset)
-        stats[STAT_BASE_CONTACTS] += base
         if audit:
             stats[STAT_CROSSINGS] += count_crossings(x_start, x, free_nodes, triangles,
                                                      nbr_ptr, nbr_idx)

@@ -5,7 +5,9 @@ plant time by one long step (0.5 h by default), contracts the rest lengths to f(
 runs short steps until the model is stable. Arrays in, arrays out; no ROS here.
 """
 import dataclasses
+import hashlib
 import math
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -61,10 +63,12 @@ class SimConfig:
     delta_x_m: float = 1e-6
     long_step_h: float = 0.5
     max_short_steps: int = 200000
-    collision_scope: str = 'tips_first'
+    collision_scope: str = 'all'         # 'tips_first' is the paper's cut (2.5)
     axis_window: bool = True
-    contact_margin_m: float = 1.5e-3
-    contact_offset_m: float = 1e-5
+    contact_margin_m: float = 2e-3       # skin of the candidate (node, face) lists
+    contact_offset_m: float = 1e-5       # a node put back on a face sits this far off it
+    contact_thickness_m: float = 5e-4    # resting contacts push apart closer than this
+    contact_stiffness: float = 300.0     # [N/m] of that push
     fix_lower_half: bool = False
     audit_crossings: bool = False
 
@@ -145,6 +149,11 @@ def validate_config(cfg):
         raise ValueError('membrane_columns must be >= 0')
     if cfg.contact_offset_m < 0 or cfg.contact_offset_m >= cfg.contact_margin_m:
         raise ValueError('contact_offset_m must be >= 0 and below contact_margin_m')
+    if not 0 <= cfg.contact_thickness_m <= 0.5 * cfg.contact_margin_m:
+        raise ValueError('contact_thickness_m must be in [0, contact_margin_m / 2] so that '
+                         'every contact is in the candidate lists')
+    if cfg.contact_stiffness < 0:
+        raise ValueError(f'contact_stiffness must be >= 0 N/m, got {cfg.contact_stiffness!r}')
 
 
 class Simulation:
@@ -324,10 +333,17 @@ class Simulation:
         flags = np.zeros(x.shape[0], dtype=np.int8)
         return relax(x, v, scratch, build, force, flags, free_nodes,
                      self.spring_i[active], self.spring_j[active], self.spring_k[active],
-                     rest[active], self.gravity_force, decay, drift, gain, vgain,
+                     rest[active], self.gravity_force, self._inv_mass(free_nodes), decay,
+                     drift, gain, vgain,
                      delta_x, max_steps, scope, cfg.axis_window, self.topology.triangles,
                      self.nbr_ptr, self.nbr_idx, self.tip_nodes, state,
-                     cfg.contact_margin_m, cfg.contact_offset_m, 0.0, audit), flags
+                     cfg.contact_margin_m, cfg.contact_offset_m, 0.0, audit,
+                     cfg.contact_thickness_m, cfg.contact_stiffness), flags
+
+    def _inv_mass(self, free_nodes):
+        inv = np.zeros(self.topology.node_count)
+        inv[free_nodes] = 1.0 / self.node_mass[free_nodes]
+        return inv
 
     def long_step(self, hours=None, *, max_short_steps=None):
         """Advance plant time by ``hours`` [h] (default ``long_step_h``), contract, relax.
@@ -465,8 +481,18 @@ class _PillarBloom:
                              f'the largest stable short step is {self.tau_max:.4g} s')
 
     def relax(self):
-        """Relax to rest (to delta_x / 10); returns the bent positions [m]."""
+        """Relax to rest; returns the bent positions [m].
+
+        Far tighter than the wilting's delta_x: the integrator creeps along the pillar's
+        slow bending mode, and stopping at 1e-6 m per step leaves the lower half leaning
+        inward, tens of mm short of the rest shape. 1e-9 m per step is within 0.3 mm of it.
+        The result depends only on the configuration and is cached on disk.
+        """
         cfg, t = self.sim.config, self.topology
+        key = _bloom_cache_key(cfg)
+        cached = _bloom_cache_load(key, self.x.shape)
+        if cached is not None:
+            return cached
         x = self.x
         v = np.zeros_like(x)
         decay, drift, gain, vgain = self.coeffs
@@ -474,8 +500,49 @@ class _PillarBloom:
         nbr_ptr, nbr_idx = topo.node_neighbours(t)
         relax(x, v, np.empty_like(x), np.empty_like(x), np.empty_like(x),
               np.zeros(t.node_count, np.int8), self.free, idx[:, 0].copy(), idx[:, 1].copy(),
-              self.k, self.rest, self.gravity, decay, drift, gain, vgain,
-              cfg.delta_x_m * 0.1, max(cfg.max_short_steps, 200000), SCOPE_NONE, True,
+              self.k, self.rest, self.gravity, np.zeros(t.node_count), decay, drift, gain, vgain,
+              BLOOM_DELTA_X_M, BLOOM_MAX_STEPS, SCOPE_NONE, True,
               t.triangles, nbr_ptr, nbr_idx, self.free[:0], np.zeros(1, np.int64),
-              cfg.contact_margin_m, cfg.contact_offset_m, -1.0, False)
+              cfg.contact_margin_m, cfg.contact_offset_m, -1.0, False, 0.0, 0.0)
+        _bloom_cache_store(key, x)
         return x
+
+
+BLOOM_DELTA_X_M = 1e-9
+BLOOM_MAX_STEPS = 3_000_000
+_BLOOM_FIELDS = ('sections', 'pillar_height_m', 'width_base_m', 'width_tip_m', 'thickness_base_m',
+                 'thickness_tip_m', 'node_mass_kg', 'k_pillar_along', 'k_pillar_across',
+                 'k_pillar_diagonal', 'k_membrane_along', 'k_membrane_across',
+                 'k_membrane_diagonal', 'bloom_outer_contraction', 'bloom_profile_exponent',
+                 'gravity_mps2', 'alpha', 'tau_s')
+
+
+def bloom_cache_dir():
+    """Where bent pillars are cached: $ASAGAO_CACHE_DIR or ~/.cache/asagao_ros."""
+    return os.environ.get('ASAGAO_CACHE_DIR') or os.path.join(
+        os.path.expanduser('~'), '.cache', 'asagao_ros')
+
+
+def _bloom_cache_key(cfg):
+    text = repr([(f, getattr(cfg, f)) for f in _BLOOM_FIELDS] + [BLOOM_DELTA_X_M, 1])
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def _bloom_cache_load(key, shape):
+    path = os.path.join(bloom_cache_dir(), f'pillar-bloom-{key}.npy')
+    try:
+        x = np.load(path)
+    except (OSError, ValueError):
+        return None
+    return x if x.shape == shape and np.all(np.isfinite(x)) else None
+
+
+def _bloom_cache_store(key, x):
+    directory = bloom_cache_dir()
+    try:
+        os.makedirs(directory, exist_ok=True)
+        tmp = os.path.join(directory, f'.pillar-bloom-{key}-{os.getpid()}.npy')
+        np.save(tmp, x)
+        os.replace(tmp, os.path.join(directory, f'pillar-bloom-{key}.npy'))
+    except OSError:
+        pass  # a read-only home only costs the next start the relaxation again
