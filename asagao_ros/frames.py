@@ -308,19 +308,12 @@ def _save_png(fig, path, *, palette):
     return image.size
 
 
-def _label(frame, frames):
-    """'bloom' / 'end' for the first and last plant times shown, else the plant time."""
+def _label(frame):
+    """'bloom, plant time 0 h' for the bloom, else 'plant time H h'."""
     h = frame.plant_time_h
     if h is None:
         return None
-    times = [f.plant_time_h for f in frames if f.plant_time_h is not None]
-    if h == min(times):
-        word = 'bloom' if h < 1e-9 else None
-    elif h == max(times):
-        word = 'end'
-    else:
-        word = None
-    return f'{word}, {h:.1f} h' if word else f'plant time {h:.1f} h'
+    return f'bloom, plant time {h:.1f} h' if h < 1e-9 else f'plant time {h:.1f} h'
 
 
 def write_frames(frames, output_dir, *, size_px=640, montage_height_px=420, dpi=100,
@@ -336,7 +329,7 @@ def write_frames(frames, output_dir, *, size_px=640, montage_height_px=420, dpi=
     for frame in frames:
         fig = _figure(size_px, size_px, dpi)
         ax = fig.add_axes((0.0, 0.0, 1.0, 0.94), projection='3d')
-        draw_frame(ax, frame, box, title=_label(frame, frames))
+        draw_frame(ax, frame, box, title=_label(frame))
         h = frame.plant_time_h if frame.plant_time_h is not None else 0.0
         path = os.path.join(output_dir, f'asagao_{h:05.2f}h.png')
         _save_png(fig, path, palette=palette)
@@ -346,7 +339,7 @@ def write_frames(frames, output_dir, *, size_px=640, montage_height_px=420, dpi=
         fig = _figure(montage_height_px * count, montage_height_px, dpi)
         for i, frame in enumerate(frames):
             ax = fig.add_axes((i / count, 0.0, 1.0 / count, 0.93), projection='3d')
-            draw_frame(ax, frame, box, title=_label(frame, frames))
+            draw_frame(ax, frame, box, title=_label(frame))
         path = os.path.join(output_dir, montage_name)
         _save_png(fig, path, palette=palette)
         paths.append(path)
