@@ -51,62 +51,137 @@ def triangle_z_ranges(x, triangles):
 
 
 @njit(cache=True)
-def _point_box_distance2(p, x, tri):
+def _triangle_boxes(x, triangles):
+    t = triangles.shape[0]
+    box = np.empty((t, 6))
+    for f in range(t):
+        for d in range(3):
+            a = x[triangles[f, 0], d]
+            b = x[triangles[f, 1], d]
+            c = x[triangles[f, 2], d]
+            box[f, d] = min(a, min(b, c))
+            box[f, 3 + d] = max(a, max(b, c))
+    return box
+
+
+@njit(cache=True, inline='always')
+def _box_distance2(x, i, box, f):
     d2 = 0.0
     for d in range(3):
-        lo = min(x[tri[0], d], min(x[tri[1], d], x[tri[2], d]))
-        hi = max(x[tri[0], d], max(x[tri[1], d], x[tri[2], d]))
-        if p[d] < lo:
-            d2 += (lo - p[d]) ** 2
-        elif p[d] > hi:
-            d2 += (p[d] - hi) ** 2
+        p = x[i, d]
+        if p < box[f, d]:
+            d2 += (box[f, d] - p) ** 2
+        elif p > box[f, 3 + d]:
+            d2 += (p - box[f, 3 + d]) ** 2
     return d2
+
+
+@njit(cache=True)
+def _append(pn, pt, count, i, f):
+    if count == pn.shape[0]:
+        grown_n = np.empty(2 * pn.shape[0], dtype=np.int32)
+        grown_t = np.empty(2 * pt.shape[0], dtype=np.int32)
+        grown_n[:count] = pn[:count]
+        grown_t[:count] = pt[:count]
+        pn, pt = grown_n, grown_t
+    pn[count] = i
+    pt[count] = f
+    return pn, pt
 
 
 @njit(cache=True)
 def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axis_window):
     """Candidate (node, triangle) pairs closer than ``margin`` [m] (box distance).
 
-    ``nodes`` int32 [k] are the nodes to test. With ``use_axis_window`` the triangles are
-    sorted by lowest z and only those whose z-range overlaps [z - margin, z + margin] are
-    examined (paper 2.5); without it every triangle is examined (for measuring the cut).
-    Returns ``(pair_node, pair_tri)`` int32 arrays.
+    ``nodes`` int32 [k] are the nodes to test. Two broad phases:
+    - ``use_axis_window`` (the paper's cut, 2.5): triangles sorted by lowest z; a node
+      looks at those whose z-range overlaps [z - margin, z + margin].
+    - otherwise a uniform grid (cells about a face wide, each face registered in every
+      cell its inflated box overlaps): a node looks only at the faces of its own cell, so
+      the cost no longer grows with how many faces share the node's height.
+    Returns ``(pair_node, pair_tri)`` int32 arrays, grouped by node.
     """
-    zlo, zhi = triangle_z_ranges(x, triangles)
-    order = np.argsort(zlo)
-    zlo_sorted = zlo[order]
-    capacity = 4 * nodes.shape[0] + 64
-    pn = np.empty(capacity, dtype=np.int32)
-    pt = np.empty(capacity, dtype=np.int32)
+    box = _triangle_boxes(x, triangles)
+    t_count = triangles.shape[0]
+    pn = np.empty(4 * nodes.shape[0] + 64, dtype=np.int32)
+    pt = np.empty(4 * nodes.shape[0] + 64, dtype=np.int32)
     count = 0
     margin2 = margin * margin
-    t_count = triangles.shape[0]
+    if t_count == 0 or nodes.shape[0] == 0:
+        return pn[:0].copy(), pt[:0].copy()
+    if use_axis_window:
+        order = np.argsort(box[:, 2])
+        zlo_sorted = box[order, 2]
+        tallest = np.max(box[:, 5] - box[:, 2])
+        for n in range(nodes.shape[0]):
+            i = nodes[n]
+            z = x[i, 2]
+            first = np.searchsorted(zlo_sorted, z - margin - tallest, side='left')
+            stop = np.searchsorted(zlo_sorted, z + margin, side='right')
+            for r in range(first, stop):
+                f = order[r]
+                if box[f, 5] < z - margin or _box_distance2(x, i, box, f) > margin2:
+                    continue
+                if _is_excluded(i, triangles[f], nbr_ptr, nbr_idx):
+                    continue
+                pn, pt = _append(pn, pt, count, i, f)
+                count += 1
+        return pn[:count].copy(), pt[:count].copy()
+    # Uniform grid over the triangles' boxes inflated by the margin.
+    # Cells about a typical face wide: a larger face is registered in every cell its
+    # inflated box overlaps, so a node's own cell always lists every face near it.
+    lo = np.empty(3)
+    extent = np.empty(t_count)
+    for f in range(t_count):
+        extent[f] = max(box[f, 3] - box[f, 0], max(box[f, 4] - box[f, 1], box[f, 5] - box[f, 2]))
+    for d in range(3):
+        lo[d] = np.min(box[:, d]) - margin
+    cell = max(2.0 * margin, np.median(extent))
+    dims = np.empty(3, dtype=np.int64)
+    for d in range(3):
+        dims[d] = int((np.max(box[:, 3 + d]) + margin - lo[d]) / cell) + 1
+    n_cells = dims[0] * dims[1] * dims[2]
+    counts = np.zeros(n_cells + 1, dtype=np.int64)
+    for pass_ in range(2):
+        if pass_ == 1:
+            for c in range(n_cells):
+                counts[c + 1] += counts[c]
+            fill = counts[:-1].copy()
+            entries = np.empty(counts[n_cells], dtype=np.int32)
+        for f in range(t_count):
+            c0 = np.empty(3, dtype=np.int64)
+            c1 = np.empty(3, dtype=np.int64)
+            for d in range(3):
+                c0[d] = int((box[f, d] - margin - lo[d]) / cell)
+                c1[d] = min(int((box[f, 3 + d] + margin - lo[d]) / cell), dims[d] - 1)
+            for a in range(c0[0], c1[0] + 1):
+                for b in range(c0[1], c1[1] + 1):
+                    for c in range(c0[2], c1[2] + 1):
+                        key = (a * dims[1] + b) * dims[2] + c
+                        if pass_ == 0:
+                            counts[key + 1] += 1
+                        else:
+                            entries[fill[key]] = f
+                            fill[key] += 1
     for n in range(nodes.shape[0]):
         i = nodes[n]
-        z = x[i, 2]
-        if use_axis_window:
-            stop = np.searchsorted(zlo_sorted, z + margin, side='right')
-        else:
-            stop = t_count
-        for r in range(stop):
-            f = order[r]
-            if use_axis_window and zhi[f] < z - margin:
+        ok = True
+        key = 0
+        for d in range(3):
+            k = int((x[i, d] - lo[d]) / cell)
+            if k < 0 or k >= dims[d]:
+                ok = False
+                break
+            key = key * dims[d] + k
+        if not ok:
+            continue
+        for r in range(counts[key], counts[key + 1]):
+            f = entries[r]
+            if _box_distance2(x, i, box, f) > margin2:
                 continue
-            tri = triangles[f]
-            if _point_box_distance2(x[i], x, tri) > margin2:
+            if _is_excluded(i, triangles[f], nbr_ptr, nbr_idx):
                 continue
-            if _is_excluded(i, tri, nbr_ptr, nbr_idx):
-                continue
-            if count == capacity:
-                capacity *= 2
-                pn2 = np.empty(capacity, dtype=np.int32)
-                pt2 = np.empty(capacity, dtype=np.int32)
-                pn2[:count] = pn[:count]
-                pt2[:count] = pt[:count]
-                pn = pn2
-                pt = pt2
-            pn[count] = i
-            pt[count] = f
+            pn, pt = _append(pn, pt, count, i, f)
             count += 1
     return pn[:count].copy(), pt[:count].copy()
 

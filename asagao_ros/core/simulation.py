@@ -19,8 +19,8 @@ from .bloom import (bloom_rest_factors, place_radially, span_membrane,
 from .kernels import integrator_coefficients, spring_energy, spring_forces
 from .penetration import count_embedded_nodes
 from .relaxation import (SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST, STAT_BASE_CONTACTS,
-                         STAT_CONTACTS, STAT_CROSSINGS, STAT_LAST_MOVE, STAT_SETTLED,
-                         STAT_STEPS, relax)
+                         STAT_CONTACTS, STAT_CROSSINGS, STAT_LAST_MOVE, STAT_REBUILDS,
+                         STAT_SETTLED, STAT_STEPS, relax)
 from .stability import largest_stiffness_eigenvalue, stable_tau
 from .wilt import WiltSchedule
 
@@ -64,12 +64,12 @@ class SimConfig:
     long_step_h: float = 0.5
     max_short_steps: int = 200000
     collision_scope: str = 'all'         # 'tips_first' is the paper's cut (2.5)
-    axis_window: bool = True
+    axis_window: bool = False            # True: the paper's axis window; False: a grid
     contact_margin_m: float = 2e-3       # skin of the candidate (node, face) lists
     contact_offset_m: float = 1e-5       # a node put back on a face sits this far off it
     contact_thickness_m: float = 5e-4    # resting contacts push apart closer than this
     contact_stiffness: float = 300.0     # [N/m] of that push
-    fix_lower_half: bool = False
+    fix_lower_half: bool = True          # the paper's cut (2.5): the tube is not stepped
     audit_crossings: bool = False
 
     def replace(self, **changes):
@@ -90,6 +90,7 @@ class LongStepReport:
     base_contacts: int
     last_move_m: float
     wall_s: float
+    rebuilds: int = 0
 
 
 @dataclass
@@ -379,7 +380,8 @@ class Simulation:
             hours=self.plant_time_h, short_steps=steps, settled=settled,
             hit_cap=not settled and steps >= cap, contacts=int(stats[STAT_CONTACTS]),
             crossings=int(stats[STAT_CROSSINGS]), base_contacts=int(stats[STAT_BASE_CONTACTS]),
-            last_move_m=float(stats[STAT_LAST_MOVE]), wall_s=wall)
+            last_move_m=float(stats[STAT_LAST_MOVE]), wall_s=wall,
+            rebuilds=int(stats[STAT_REBUILDS]))
 
     # ----- measures ---------------------------------------------------------------
     def energy(self):
@@ -419,9 +421,7 @@ class Simulation:
         """Tip radius [m] and height [m] (means over pillar tips), tip curl [deg] and the
         flower's overall radius [m].
 
-        Tip curl: the rotation of each pillar's tip segment (centre of cross-section D-1 to
-        centre of D) since the bloom, in the pillar's radial plane, positive toward the
-        flower axis (rolling inward), averaged over pillars.
+        Tip curl: :meth:`pillar_curls_deg` averaged over the pillars.
         """
         x = self.positions
         tips = x[self.pillar_tip_nodes]
@@ -432,24 +432,29 @@ class Simulation:
                 'tip_curl_deg': self._tip_curl_deg(), 'flower_radius_m': flower_radius}
 
     def _tip_curl_deg(self):
-        t = self.topology
-        D = t.sections
+        return float(np.mean(self.pillar_curls_deg()))
+
+    def pillar_curls_deg(self):
+        """Per pillar: how far its tip segment has turned since the bloom [deg], in the
+        pillar's radial plane, positive toward the flower axis. The centre line's segment
+        angles are unwrapped from the base up, so a tip that rolls past 180 deg keeps
+        counting instead of wrapping."""
+        D = self.topology.sections
         n_pillar = 4 * (D + 1)
         pillars = self.config.pillar_count if self.config.scene == 'flower' else 1
-        curls = []
+        curls = np.empty(pillars)
         for p in range(pillars):
-            base = p * n_pillar
-            corner = base + np.arange(4) * (D + 1)
-            phis = []
+            corner = p * n_pillar + np.arange(4) * (D + 1)
+            tip = []
             for x in (self.bloom_positions, self.positions):
-                tangent = x[corner + D].mean(axis=0) - x[corner + D - 1].mean(axis=0)
-                root = x[corner].mean(axis=0)
-                radial = np.array([root[0], root[1], 0.0])
+                centre = np.stack([x[corner + s].mean(axis=0) for s in range(D + 1)])
+                seg = np.diff(centre, axis=0)
+                radial = np.array([centre[0, 0], centre[0, 1], 0.0])
                 radial /= np.linalg.norm(radial)
-                phis.append(math.atan2(tangent[2], float(tangent @ radial)))
-            d = phis[1] - phis[0]
-            curls.append(math.degrees((d + math.pi) % (2 * math.pi) - math.pi))
-        return float(np.mean(curls))
+                phi = np.unwrap(np.arctan2(seg[:, 2], seg @ radial))
+                tip.append(phi[-1])
+            curls[p] = math.degrees(tip[1] - tip[0])
+        return curls
 
 
 class _PillarBloom:

@@ -1,0 +1,86 @@
+"""Fade a scene for the whole plant time and report every long step.
+
+    python bench/fade.py --scene flower [--gamma-inner 0.7] [--gamma-outer 0.05] [--json]
+
+Prints, per long step: short steps, wall time, penetrations (nodes inside the petal
+material of a part they are not attached to; must be 0), tip radius and height, tip curl
+and the flower's overall radius. The first entry is the bloomed state. ``--json`` prints
+only the JSON document. The ratio to the paper's processing time (Table 5: 7 h 20 min for
+the whole flower, Table 4 for one pillar) is printed too. No ROS involved.
+"""
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
+
+from asagao_ros.core import SimConfig, Simulation  # noqa: E402
+
+# Paper's processing time for the whole fade [s]: Table 5 (flower, gamma_i 0.7) and
+# Table 4 (pillar, gamma_i 0.7: 0 + 0 + 2 + 5 + 7 min).
+PAPER_WALL_S = {'flower': 440 * 60.0, 'pillar': 14 * 60.0}
+
+
+def run(scene, *, gamma_inner=None, gamma_outer=None, end_hours=None, overrides=None):
+    """Run one fade; returns the JSON-ready report dict."""
+    changes = dict(overrides or {})
+    if gamma_inner is not None:
+        changes['gamma_inner'] = gamma_inner
+    if gamma_outer is not None:
+        changes['gamma_outer'] = gamma_outer
+    cfg = SimConfig(scene=scene, **changes)
+    sim = Simulation(cfg)
+    end = cfg.fade_duration_h if end_hours is None else end_hours
+    steps = [dict(hours=0.0, short_steps=0, wall_s=0.0, settled=True,
+                  penetrations=sim.penetrations(), **sim.tip_metrics())]
+    total = 0.0
+    while sim.plant_time_h < end - 1e-9:
+        report = sim.long_step()
+        total += report.wall_s
+        steps.append(dict(hours=report.hours, short_steps=report.short_steps,
+                          wall_s=report.wall_s, settled=report.settled,
+                          penetrations=sim.penetrations(), **sim.tip_metrics()))
+    t = sim.topology
+    return {'scene': scene, 'nodes': t.node_count, 'springs': t.spring_count,
+            'triangles': t.triangle_count, 'total_wall_s': total,
+            'paper_ratio': PAPER_WALL_S.get(scene, float('nan')) / total if total > 0 else None,
+            'config': {k: getattr(cfg, k) for k in ('gamma_inner', 'gamma_outer', 'tau_s',
+                                                     'delta_x_m', 'long_step_h',
+                                                     'collision_scope', 'fix_lower_half')},
+            'long_steps': steps}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--scene', default='flower', choices=('pillar', 'flower'))
+    parser.add_argument('--gamma-inner', type=float)
+    parser.add_argument('--gamma-outer', type=float)
+    parser.add_argument('--end-hours', type=float)
+    parser.add_argument('--json', action='store_true', help='print only the JSON report')
+    args = parser.parse_args(argv)
+    # A first, unmeasured construction compiles (or loads) the kernels.
+    Simulation(SimConfig(scene='pillar', max_short_steps=1)).long_step()
+    start = time.perf_counter()
+    result = run(args.scene, gamma_inner=args.gamma_inner, gamma_outer=args.gamma_outer,
+                 end_hours=args.end_hours)
+    result['process_wall_s'] = time.perf_counter() - start
+    if args.json:
+        json.dump(result, sys.stdout, indent=1)
+        print()
+        return
+    print(f"scene {result['scene']}: {result['nodes']} nodes, {result['springs']} springs, "
+          f"{result['triangles']} triangles")
+    print(f"{'hours':>6} {'short':>7} {'wall_s':>8} {'pen':>4} {'tip_r_mm':>9} {'tip_z_mm':>9} "
+          f"{'curl_deg':>9} {'R_mm':>7}")
+    for s in result['long_steps']:
+        print(f"{s['hours']:6.2f} {s['short_steps']:7d} {s['wall_s']:8.3f} {s['penetrations']:4d} "
+              f"{s['tip_radius_m'] * 1e3:9.2f} {s['tip_height_m'] * 1e3:9.2f} "
+              f"{s['tip_curl_deg']:9.1f} {s['flower_radius_m'] * 1e3:7.2f}")
+    print(f"total wall {result['total_wall_s']:.3f} s; paper {PAPER_WALL_S[args.scene]:.0f} s; "
+          f"ratio {result['paper_ratio']:.0f}")
+
+
+if __name__ == '__main__':
+    main()

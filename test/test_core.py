@@ -1,0 +1,233 @@
+"""The ROS-free core against physics and against the paper (no rclpy here)."""
+import math
+
+import numpy as np
+import pytest
+
+from asagao_ros.core import SimConfig, Simulation
+from asagao_ros.core import topology as topo
+from asagao_ros.core.kernels import integrate, integrator_coefficients, spring_forces
+from asagao_ros.core.wilt import WiltSchedule, paper_contraction
+
+
+# ----- topology: the paper's Table 1 ------------------------------------------------
+@pytest.mark.parametrize('build, counts', [
+    (lambda: topo.pillar_topology(20), (84, 446, 164)),
+    (lambda: topo.flower_topology(20, 3, 5), (1050, 8625, 2500)),
+])
+def test_topology_counts_match_table_1(build, counts):
+    t = build()
+    assert (t.node_count, t.spring_count, t.triangle_count) == counts
+
+
+def test_membrane_own_counts_match_table_1():
+    own = topo.part_counts(20, 3)['membrane']
+    assert own == (126, 1279, 336)
+    t = topo.membrane_topology(20, 3)
+    anchors = 4 * 21  # the two facing pillar edges, 2 layers x 21 nodes each
+    anchor_springs = 2 * (2 * 20 + 21 + 2 * 20)  # along, through-thickness, face diagonals
+    assert t.node_count - anchors == own[0]
+    assert t.spring_count - anchor_springs == own[1]
+    assert t.triangle_count == own[2]
+
+
+@pytest.mark.parametrize('sections, columns, pillars', [(10, 2, 6), (7, 0, 3), (30, 4, 5)])
+def test_counts_at_other_resolutions_follow_the_same_rule(sections, columns, pillars):
+    rule = topo.part_counts(sections, columns)
+    p, m = rule['pillar'], rule['membrane']
+    pillar = topo.pillar_topology(sections)
+    assert (pillar.node_count, pillar.spring_count, pillar.triangle_count) == p
+    flower = topo.flower_topology(sections, columns, pillars)
+    assert flower.node_count == pillars * (p[0] + m[0])
+    assert flower.spring_count == pillars * (p[1] + m[1])
+    assert flower.triangle_count == pillars * (p[2] + m[2])
+
+
+def test_every_spring_has_a_kind_part_and_layer_and_no_spring_is_repeated():
+    t = topo.flower_topology()
+    pairs = {tuple(p) for p in t.spring_indices.tolist()}
+    assert len(pairs) == t.spring_count
+    assert set(np.unique(t.spring_kind)) == {topo.ALONG, topo.ACROSS, topo.DIAGONAL}
+    assert set(np.unique(t.spring_part)) == {topo.PILLAR, topo.MEMBRANE}
+    assert set(np.unique(t.spring_layer)) == {topo.INNER, topo.OUTER, topo.BETWEEN}
+    # Along springs join consecutive sections of one node column.
+    along = t.spring_indices[t.spring_kind == topo.ALONG]
+    assert np.all(t.node_column[along[:, 0]] == t.node_column[along[:, 1]])
+    assert np.all(np.abs(np.diff(t.node_section[along], axis=1)) == 1)
+    # Layer roles follow the nodes' layers.
+    inner = t.spring_indices[t.spring_layer == topo.INNER]
+    assert np.all(t.node_layer[inner] == 0)
+
+
+def test_stiffness_comes_from_table_2():
+    sim = Simulation(SimConfig(scene='flower'))
+    t = sim.topology
+    pillar_along = (t.spring_part == topo.PILLAR) & (t.spring_kind == topo.ALONG)
+    assert np.all(sim.spring_k[pillar_along] == 500.0)
+    assert np.all(sim.spring_k[(t.spring_part == topo.PILLAR) & (t.spring_kind == topo.ACROSS)] == 300.0)
+    assert np.all(sim.spring_k[(t.spring_part == topo.PILLAR) & (t.spring_kind == topo.DIAGONAL)] == 200.0)
+    assert np.all(sim.spring_k[t.spring_part == topo.MEMBRANE] == 3.0)
+    # c = alpha sqrt(k_max m) = 20 sqrt(500 * 5e-6) = 1 N s/m
+    assert sim.damping_c == pytest.approx(1.0)
+
+
+# ----- integrator against analytic solutions ----------------------------------------
+def test_exponential_step_is_exact_for_a_constant_force():
+    m, c, tau, force = 5e-6, 1.0, 4e-4, 0.3
+    decay, drift, gain, vgain = integrator_coefficients(np.array([m]), c, tau)
+    x = np.zeros((1, 3))
+    v = np.zeros((1, 3))
+    f = np.array([[force, 0.0, 0.0]])
+    for _ in range(10):
+        integrate(x, v, f, np.array([0], np.int32), decay, drift, gain, vgain)
+    t = 10 * tau
+    # m x'' + c x' = F from rest: x = F/c t - F m / c^2 (1 - exp(-c t / m))
+    exact = force / c * t - force * m / c ** 2 * (1 - math.exp(-c * t / m))
+    assert x[0, 0] == pytest.approx(exact, rel=1e-12)
+    assert v[0, 0] == pytest.approx(force / c * (1 - math.exp(-c * t / m)), rel=1e-12)
+
+
+def test_integrator_follows_the_damped_spring_analytically():
+    """A free node on a spring to a fixed node: m x'' + c x' + k x = 0 (overdamped)."""
+    m, c, k, tau = 5e-6, 1.0, 500.0, 1e-5
+    x = np.array([[0.0, 0.0, 0.0], [0.012, 0.0, 0.0]])  # rest length 0.01 m: 2 mm stretch
+    v = np.zeros_like(x)
+    force = np.zeros_like(x)
+    decay, drift, gain, vgain = integrator_coefficients(np.full(2, m), c, tau)
+    si, sj = np.array([0], np.int32), np.array([1], np.int32)
+    free = np.array([1], np.int32)
+    steps = 300
+    for _ in range(steps):
+        spring_forces(x, si, sj, np.array([k]), np.array([0.01]), np.zeros_like(x), force)
+        integrate(x, v, force, free, decay, drift, gain, vgain)
+    t = steps * tau
+    disc = math.sqrt(c * c - 4 * m * k)
+    r1, r2 = (-c + disc) / (2 * m), (-c - disc) / (2 * m)
+    a = 0.002 * r2 / (r2 - r1)
+    b = 0.002 - a
+    exact = a * math.exp(r1 * t) + b * math.exp(r2 * t)
+    assert x[1, 0] - 0.01 == pytest.approx(exact, rel=2e-2)
+
+
+def test_unstable_short_step_is_refused_with_the_largest_stable_one():
+    with pytest.raises(ValueError, match=r'largest stable short step is [0-9.e-]+ s'):
+        Simulation(SimConfig(scene='pillar', tau_s=1e-3))
+
+
+def test_tau_just_below_the_bound_runs_finite():
+    bound = Simulation(SimConfig(scene='pillar')).tau_max_s
+    sim = Simulation(SimConfig(scene='pillar', tau_s=0.98 * bound, max_short_steps=3000))
+    sim.long_step()
+    assert np.all(np.isfinite(sim.positions))
+
+
+# ----- wilting schedule ---------------------------------------------------------------
+def test_schedule_is_the_papers_curve_while_gamma_is_constant():
+    sched = WiltSchedule(0.7, 0.05)
+    for h in (0.0, 0.5, 1.7, 5.0):
+        fi, fo, fb = sched.factors(h)
+        assert fi == pytest.approx(paper_contraction(h, 0.7))
+        assert fo == pytest.approx(paper_contraction(h, 0.05))
+        assert fb == pytest.approx(0.5 * (fi + fo))
+    assert sched.factors(0.0)[0] == 1.0
+
+
+def test_gamma_change_mid_run_moves_no_rest_length_discontinuously():
+    sim = Simulation(SimConfig(scene='pillar', max_short_steps=2000))
+    sim.long_step()
+    before = sim.spring_rest.copy()
+    sim.set_gammas(gamma_inner=0.2)
+    sim.long_step(hours=0.0)  # re-contract at the same instant
+    assert np.allclose(sim.spring_rest, before, rtol=0, atol=1e-15)
+    sim.long_step(hours=1e-4)
+    assert np.max(np.abs(sim.spring_rest - before)) < 1e-6  # m, a rate, not a jump
+    # and the new limit is approached afterwards
+    later = Simulation(SimConfig(scene='pillar'))
+    later.schedule.set_gammas(0.5, gamma_inner=0.2)
+    assert later.schedule.factors(1e6)[0] == pytest.approx(0.8)
+
+
+def test_gamma_set_that_breaks_the_bound_is_refused_and_changes_nothing():
+    sim = Simulation(SimConfig(scene='pillar', tau_s=5.3e-4, gamma_inner=0.0, gamma_outer=0.0))
+    with pytest.raises(ValueError):
+        sim.set_gammas(gamma_inner=0.95)
+    assert sim.config.gamma_inner == 0.0
+    assert sim.schedule.inner.gamma == 0.0
+
+
+def test_gamma_zero_changes_nothing():
+    sim = Simulation(SimConfig(scene='pillar', gamma_inner=0.0, gamma_outer=0.0))
+    start = sim.positions.copy()
+    report = sim.long_step()
+    assert report.settled
+    assert np.max(np.abs(sim.positions - start)) < 1e-4
+
+
+# ----- relaxation ---------------------------------------------------------------------
+def test_energy_falls_during_relaxation_at_constant_rest_lengths():
+    sim = Simulation(SimConfig(scene='flower', collision_scope='none'))
+    sim.plant_time_h = 0.5
+    sim._update_rest_lengths()
+    energies = [sim.energy()]
+    for _ in range(30):
+        sim.relax(max_short_steps=50)
+        energies.append(sim.energy())
+    assert np.all(np.diff(energies) <= 1e-12)
+    assert energies[-1] < energies[0]
+
+
+def test_short_step_cap_is_reported_when_hit():
+    sim = Simulation(SimConfig(scene='pillar', max_short_steps=5))
+    report = sim.long_step()
+    assert report.hit_cap and not report.settled and report.short_steps == 5
+
+
+def test_fixed_lower_half_is_never_moved():
+    sim = Simulation(SimConfig(scene='pillar', fix_lower_half=True, max_short_steps=3000))
+    lower = sim.topology.node_section <= sim.topology.sections // 2
+    start = sim.positions[lower].copy()
+    sim.long_step()
+    assert np.array_equal(sim.positions[lower], start)
+    assert not np.array_equal(sim.positions[~lower], sim.bloom_positions[~lower])
+
+
+def test_same_inputs_give_bit_identical_output():
+    runs = []
+    for _ in range(2):
+        sim = Simulation(SimConfig(scene='flower', max_short_steps=1500))
+        sim.long_step()
+        sim.long_step()
+        runs.append(sim.positions.copy())
+    assert np.array_equal(runs[0], runs[1])
+
+
+# ----- the paper's results --------------------------------------------------------------
+def test_pillar_curls_more_for_larger_gamma_inner():
+    """Fig. 9: gamma_o = 0.05, gamma_i = 0.3 < 0.5 < 0.7 roll the tip increasingly inward.
+    Measure: the tip segment's rotation toward the axis since the bloom, after each of the
+    first two long steps."""
+    curls = {}
+    for gamma in (0.3, 0.5, 0.7):
+        sim = Simulation(SimConfig(scene='pillar', gamma_inner=gamma, gamma_outer=0.05))
+        curls[gamma] = []
+        for _ in range(2):
+            sim.long_step()
+            curls[gamma].append(sim.tip_metrics()['tip_curl_deg'])
+    for step in range(2):
+        assert 0 < curls[0.3][step] < curls[0.5][step] < curls[0.7][step]
+
+
+def test_flower_shrinks_and_its_rim_curls_first_at_the_pillar_tips():
+    """Fig. 10: the fading starts at the rim, at the pillar tips; the flower shrinks."""
+    sim = Simulation(SimConfig(scene='flower'))
+    t = sim.topology
+    tips = t.node_section == t.sections
+    pillar_tips = tips & (t.node_part == topo.PILLAR)
+    membrane_tips = tips & (t.node_part == topo.MEMBRANE)
+    radius0 = sim.tip_metrics()['flower_radius_m']
+    sim.long_step()
+    moved = np.linalg.norm(sim.positions - sim.bloom_positions, axis=1)
+    assert moved[pillar_tips].mean() > 1.5 * moved[membrane_tips].mean()
+    assert moved[pillar_tips].mean() > moved[t.node_section == t.sections // 2].mean()
+    assert sim.tip_metrics()['tip_curl_deg'] > 0
+    assert sim.tip_metrics()['flower_radius_m'] < radius0
