@@ -78,7 +78,16 @@ def main(argv=None):
             run_once(output, extra + ['--end-hours', '0.5', '--max-short-steps', '10'],
                      args.timeout)
         for _ in range(max(1, args.repeats)):
-            runs.append(run_once(output, extra, args.timeout))
+            try:
+                runs.append(run_once(output, extra, args.timeout))
+            except subprocess.TimeoutExpired:
+                result = {'timed_out': True, 'timeout_s': args.timeout,
+                          'max_short_steps': args.max_short_steps, 'target_s': TARGET_S,
+                          'under_target': False}
+                print(json.dumps(result) if args.json else
+                      f'offline render did not finish within {args.timeout:g} s '
+                      f'(target < {TARGET_S:g} s): NOT met')
+                return 1
             if not args.json:
                 wall, s = runs[-1]
                 print(f'  run: {wall:.2f} s command, {s["wall_s"]:.2f} s render, '
