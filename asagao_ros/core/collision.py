@@ -227,6 +227,11 @@ def _crossing(x_start, x, i, tri, hit):
     # Crossing point against the end plane, from the start point's end-plane distance.
     d_start_end = ((x_start[i, 0] - x[a, 0]) * nx + (x_start[i, 1] - x[a, 1]) * ny
                    + (x_start[i, 2] - x[a, 2]) * nz)
+    # The crossing must also show against the end plane: a face that turned during the
+    # step can flip the start-plane sign without the node passing it, and answering that
+    # with a projection would throw the node across the face's whole span.
+    if (d_start_end > 0.0) == (d_end > 0.0) or (d_start_end > 0.0) != (d_start > 0.0):
+        return False
     denom = d_start_end - d_end
     s = 0.0 if denom == 0.0 else min(1.0, max(0.0, d_start_end / denom))
     px = x_start[i, 0] + s * (x[i, 0] - x_start[i, 0]) - x[a, 0]
