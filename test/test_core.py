@@ -148,8 +148,11 @@ def test_gamma_change_mid_run_moves_no_rest_length_discontinuously():
 
 
 def test_gamma_set_that_breaks_the_bound_is_refused_and_changes_nothing():
-    sim = Simulation(SimConfig(scene='pillar', tau_s=5.3e-4, gamma_inner=0.0, gamma_outer=0.0))
-    with pytest.raises(ValueError):
+    relaxed = SimConfig(scene='pillar', gamma_inner=0.0, gamma_outer=0.0)
+    softest = Simulation(relaxed)  # without contraction the network is softest
+    bound = min(softest.tau_max_s, softest.pillar_bloom_tau_max)
+    sim = Simulation(relaxed.replace(tau_s=0.995 * bound))
+    with pytest.raises(ValueError, match='largest stable short step'):
         sim.set_gammas(gamma_inner=0.95)
     assert sim.config.gamma_inner == 0.0
     assert sim.schedule.inner.gamma == 0.0
