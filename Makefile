@@ -20,7 +20,7 @@ VENV_FLAGS :=
 endif
 STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py | sha1sum | cut -c1-12)
 
-.PHONY: venv test run bench tradeoff render frames clean
+.PHONY: venv test run bench clean
 
 venv: $(STAMP)
 
@@ -39,7 +39,10 @@ run: venv
 
 bench: venv
 	$(PY) bench/fade.py --scene flower
-	$(PY) bench/step_cost.py
+	$(PY) bench/fade.py --scene pillar
+	$(PY) bench/marker_wire.py
+	$(PY) bench/startup.py
+	$(PY) bench/render.py
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache
