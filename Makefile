@@ -28,7 +28,9 @@ venv: $(STAMP)
 $(STAMP): $(REQS) setup.py
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV_FLAGS) $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check $(addprefix -r ,$(REQS))
-	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+	@# The working tree itself goes on the virtualenv's path (a .pth file): no build step,
+	@# and every `python -m asagao_ros.<module>` a test or `make run` starts finds it.
+	$(PY) -c "import site, sys; open(site.getsitepackages()[0] + '/asagao_ros-src.pth', 'w').write(sys.argv[1] + '\n')" "$(CURDIR)"
 	rm -f $(VENV)/.installed-* && touch $@
 
 test: venv
