@@ -248,3 +248,14 @@ def test_no_node_crosses_a_face_in_a_full_pillar_fade():
     assert crossings == 0
     assert np.all(np.isfinite(sim.positions))
     assert np.all(sim.positions[sim.free_nodes, 2] > 0.0)  # above the receptacle plane
+
+
+def test_no_node_ends_inside_the_petal_in_a_full_flower_fade():
+    """Fig. 10's whole flower, 5 h: every long step settles and no node lies inside the
+    material of a cell it does not belong to (an independent, static check)."""
+    sim = Simulation(SimConfig(scene='flower'))
+    while sim.plant_time_h < sim.config.fade_duration_h - 1e-9:
+        report = sim.long_step()
+        assert report.settled
+        assert sim.penetrations() == 0, f'at {sim.plant_time_h} h'
+    assert sim.tip_metrics()['flower_radius_m'] < 0.5 * 0.0324

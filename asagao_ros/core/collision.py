@@ -7,8 +7,9 @@ part of its velocity removed (a curled tip rests on the inner surface, Fig. 7). 
 the start point is taken against the face where it was at the start of the step, so a
 face that moves past a resting node is caught as well as a node that moves through a face.
 
-A face is never tested against a node that is one of its corners or a spring neighbour of
-one: those touch it by construction.
+A face is never tested against a node that is one of its corners. The faces are the
+surface triangles plus the cross-sections between consecutive cells, so that a node can
+enter no cell, not even one next to its own, without crossing a tested face.
 
 Cost cuts: a candidate (node, face) list is built with a skin ``margin`` [m] and reused
 until some node has moved margin/2 since the build (then no pair outside the list can
@@ -23,16 +24,21 @@ from numba import njit
 
 @njit(cache=True, inline='always')
 def _is_excluded(i, tri, nbr_ptr, nbr_idx):
-    # A node's own faces and its spring neighbours' faces touch it by construction (the
-    # membrane's cells near the base are narrower than the contact thickness).
-    for c in range(3):
-        a = tri[c]
-        if a == i:
-            return True
-        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            if nbr_idx[k] == a:
-                return True
-    return False
+    # Only a node's own faces touch it by construction. Its neighbours' faces stay tested,
+    # and so do the cross-sections between cells (see interior_cross_sections): without
+    # them a node could fold into the next cell of its own rib and on through the petal.
+    return tri[0] == i or tri[1] == i or tri[2] == i
+
+
+def interior_cross_sections(cells, cell_section):
+    """Two triangles per cell for its lower cross-section, for every cell above the base.
+
+    ``cells`` [cell_count, 8] with corner (a, b, l) at a*4 + b*2 + l; ``cell_section``
+    [cell_count] the lower section of each cell. Returns int32 [k, 3].
+    """
+    inner = cells[cell_section > 0]
+    quad = inner[:, [0, 2, 3, 1]]
+    return np.concatenate([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]]).astype(np.int32)
 
 
 @njit(cache=True)

@@ -1,7 +1,7 @@
 """Static penetration check: a node lying inside the material of another part of the petal.
 
 Every hexahedral cell of the two-layer petal is solid material. A node inside a cell that
-neither contains it nor touches one of its spring neighbours has passed into the petal.
+does not contain it has passed into the petal (or folded its own rib through itself).
 Each cell is split into the six Kuhn tetrahedra around its 0-7 diagonal (corner index
 a*4 + b*2 + l) and tested with barycentric signs. Independent of the collision response,
 so the benchmark and tests use it as a check.
@@ -62,15 +62,8 @@ def count_embedded_nodes(x, nodes, cells, nbr_ptr, nbr_idx):
                 continue
             attached = False
             for k in range(8):
-                a = cells[c, k]
-                if a == i:
+                if cells[c, k] == i:
                     attached = True
-                    break
-                for q in range(nbr_ptr[i], nbr_ptr[i + 1]):
-                    if nbr_idx[q] == a:
-                        attached = True
-                        break
-                if attached:
                     break
             if attached:
                 continue

@@ -16,6 +16,7 @@ import numpy as np
 from . import topology as topo
 from .bloom import (bloom_rest_factors, place_radially, span_membrane,
                     upright_pillar_positions)
+from .collision import interior_cross_sections
 from .kernels import integrator_coefficients, spring_energy, spring_forces
 from .penetration import count_embedded_nodes
 from .relaxation import (SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST, STAT_BASE_CONTACTS,
@@ -187,6 +188,10 @@ class Simulation:
         self.pillar_tip_nodes = np.flatnonzero(
             (t.node_section == t.sections) & (t.node_part == topo.PILLAR)).astype(np.int32)
         self.tip_nodes = np.flatnonzero(t.node_section == t.sections).astype(np.int32)
+        # Collision faces: the surface plus the cross-sections between cells.
+        cell_section = t.node_section[t.cells].min(axis=1)
+        self.collision_triangles = np.ascontiguousarray(np.concatenate(
+            [t.triangles, interior_cross_sections(t.cells, cell_section)]))
         self._build_bloom()
         self.reset()
 
@@ -336,7 +341,7 @@ class Simulation:
                      self.spring_i[active], self.spring_j[active], self.spring_k[active],
                      rest[active], self.gravity_force, self._inv_mass(free_nodes), decay,
                      drift, gain, vgain,
-                     delta_x, max_steps, scope, cfg.axis_window, self.topology.triangles,
+                     delta_x, max_steps, scope, cfg.axis_window, self.collision_triangles,
                      self.nbr_ptr, self.nbr_idx, self.tip_nodes, state,
                      cfg.contact_margin_m, cfg.contact_offset_m, 0.0, audit,
                      cfg.contact_thickness_m, cfg.contact_stiffness), flags
