@@ -66,7 +66,7 @@ class SimConfig:
     max_short_steps: int = 200000
     collision_scope: str = 'all'         # 'tips_first' is the paper's cut (2.5)
     axis_window: bool = False            # True: the paper's axis window; False: a grid
-    contact_margin_m: float = 2e-3       # skin of the candidate (node, face) lists
+    contact_margin_m: float = 1.2e-3     # skin of the candidate (node, face) lists
     contact_offset_m: float = 1e-5       # a node put back on a face sits this far off it
     contact_thickness_m: float = 5e-4    # resting contacts push apart closer than this
     contact_stiffness: float = 300.0     # [N/m] of that push
@@ -333,8 +333,10 @@ class Simulation:
                     audit=False):
         cfg = self.config
         decay, drift, gain, vgain = self._coeffs
-        scratch = np.empty_like(x)
-        build = np.empty_like(x)
+        # Step-start positions: the kernel refreshes only the free nodes, so the fixed
+        # ones (corners of faces too) must start right, not as uninitialised memory.
+        scratch = x.copy()
+        build = x.copy()
         force = np.empty_like(x)
         flags = np.zeros(x.shape[0], dtype=np.int8)
         return relax(x, v, scratch, build, force, flags, free_nodes,
@@ -508,7 +510,7 @@ class _PillarBloom:
         decay, drift, gain, vgain = self.coeffs
         idx = t.spring_indices
         nbr_ptr, nbr_idx = topo.node_neighbours(t)
-        relax(x, v, np.empty_like(x), np.empty_like(x), np.empty_like(x),
+        relax(x, v, x.copy(), x.copy(), np.empty_like(x),
               np.zeros(t.node_count, np.int8), self.free, idx[:, 0].copy(), idx[:, 1].copy(),
               self.k, self.rest, self.gravity, np.zeros(t.node_count), decay, drift, gain, vgain,
               BLOOM_DELTA_X_M, BLOOM_MAX_STEPS, SCOPE_NONE, True,
