@@ -42,6 +42,7 @@ run: venv
 bench: venv
 	$(PY) bench/fade.py --scene flower
 	$(PY) bench/fade.py --scene pillar
+	$(PY) bench/step_cost.py
 	$(PY) bench/marker_wire.py
 	$(PY) bench/startup.py
 	$(PY) bench/render.py
