@@ -54,6 +54,11 @@ from numba import njit
 from .collision import (build_candidate_pairs, contact_forces, count_crossings,
                         resolve_contacts)
 from .kernels import spring_forces
+from .penetration import _KUHN
+
+# Orientation of the Kuhn tetrahedra of penetration._KUHN in a right-handed cell: the
+# cell's volume is the sum of their volumes times these signs.
+_KUHN_PARITY = np.array([1.0, -1.0, -1.0, 1.0, 1.0, -1.0])
 from .relaxation import SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST
 
 SCOPES = {'none': SCOPE_NONE, 'tips_first': SCOPE_TIPS_FIRST, 'all': SCOPE_ALL}
@@ -61,8 +66,8 @@ SCOPES = {'none': SCOPE_NONE, 'tips_first': SCOPE_TIPS_FIRST, 'all': SCOPE_ALL}
 # Indices into the statistics array of the kernel.
 (_ST_ITERATIONS, _ST_EVALUATIONS, _ST_RESIDUAL, _ST_CONVERGED, _ST_CONTACTS, _ST_REJECTED,
  _ST_REBUILDS, _ST_BASE, _ST_STALLED, _ST_LAST_MOVE, _ST_ENERGY_CHANGE,
- _ST_CROSSINGS, _ST_SWITCHES) = range(13)
-_ST_SIZE = 13
+ _ST_CROSSINGS, _ST_SWITCHES, _ST_INVERSIONS) = range(14)
+_ST_SIZE = 14
 
 _ARMIJO_C1 = 1e-4
 _MAX_BACKTRACKS = 40
@@ -99,6 +104,7 @@ class QuasiStaticReport:
     energy_change_j: float = 0.0
     crossings: int = 0
     switches: int = 0
+    inversions: int = 0
     short_steps: int = 0
 
 
@@ -321,11 +327,46 @@ def _dot(a, b):
     return s
 
 
+@njit(cache=True, inline='always')
+def _tet_volume6(x, a, b, c, d):
+    ax, ay, az = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
+    bx, by, bz = x[c, 0] - x[a, 0], x[c, 1] - x[a, 1], x[c, 2] - x[a, 2]
+    cx, cy, cz = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
+    return ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx)
+
+
+@njit(cache=True)
+def _turns_a_cell_inside_out(x, xt, cells, cell_sign):
+    """Would the step x -> xt turn a cell inside out: its volume (the oriented sum of its
+    six Kuhn tetrahedra) change sign from the bloom's ``cell_sign`` [cell_count]? A sheared cell
+    may flip single tetrahedra; a cell whose volume goes through zero passes its own
+    faces through its own nodes (never tested, by construction) and swallows neighbouring
+    nodes without any face crossing, which is what the static penetration check counts.
+    A cell already inside out at x (left so by the dynamics) may stay so."""
+    for c in range(cells.shape[0]):
+        sign = cell_sign[c]
+        after = 0.0
+        for t in range(6):
+            after += _KUHN_PARITY[t] * _tet_volume6(xt, cells[c, _KUHN[t, 0]], cells[c, _KUHN[t, 1]],
+                                  cells[c, _KUHN[t, 2]], cells[c, _KUHN[t, 3]])
+        if after * sign > 0.0:
+            continue
+        before = 0.0
+        for t in range(6):
+            before += _KUHN_PARITY[t] * _tet_volume6(x, cells[c, _KUHN[t, 0]], cells[c, _KUHN[t, 1]],
+                                   cells[c, _KUHN[t, 2]], cells[c, _KUHN[t, 3]])
+        if before * sign <= 0.0:
+            continue
+        return True
+    return False
+
+
 @njit(cache=True)
 def _solve(x, free_nodes, spring_i, spring_j, spring_k, spring_rest, gravity_force,
            triangles, nbr_ptr, nbr_idx, tip_nodes, collision_state, scope, use_axis_window,
            margin, thickness, stiffness, offset, base_z, residual_tol, max_iterations,
-           history, max_move, reach_min_fraction, stall_window, audit, stats):
+           history, max_move, reach_min_fraction, stall_window, cells, tet_sign, audit,
+           stats):
     """L-BFGS on the free nodes of ``x`` (in place) to a residual of ``residual_tol`` [N].
 
     Writes statistics into ``stats`` (see the _ST_* indices)."""
@@ -384,6 +425,7 @@ def _solve(x, free_nodes, spring_i, spring_j, spring_k, spring_rest, gravity_for
     iterations = 0
     evaluations = 0
     rejected = 0
+    inversions = 0
     stalled = False
     last_move = 0.0
     energy_change = 0.0
@@ -510,6 +552,10 @@ def _solve(x, free_nodes, spring_i, spring_j, spring_k, spring_rest, gravity_for
                         collision_state[0] = 1
                         if scope == SCOPE_TIPS_FIRST:
                             need_build = True
+            if ok and cells.shape[0] > 0 and _turns_a_cell_inside_out(x, xt, cells,
+                                                                       tet_sign):
+                ok = False
+                inversions += 1
             if ok:
                 de = _spring_delta(x, xt, spring_i, spring_j, spring_k, spring_rest, length,
                                    length_t)
@@ -645,6 +691,7 @@ def _solve(x, free_nodes, spring_i, spring_j, spring_k, spring_rest, gravity_for
     stats[_ST_CONVERGED] = 1.0 if residual < residual_tol else 0.0
     stats[_ST_CONTACTS] = active_pairs
     stats[_ST_REJECTED] += rejected
+    stats[_ST_INVERSIONS] += inversions
     stats[_ST_BASE] = on_plane
     stats[_ST_STALLED] = 1.0 if stalled else 0.0
     stats[_ST_LAST_MOVE] = last_move
@@ -662,7 +709,7 @@ def default_max_move_m(config):
 def solve_equilibrium(sim, *, residual_n=1e-8, max_iterations=200000, history=8,
                       start_rest=None, substeps=1, substep_residual_n=None, max_move_m=None,
                       audit=None, reach_min_fraction=1e-3, stall_window=1000,
-                      fallback_short_steps=0):
+                      fallback_short_steps=0, keep_cells_oriented=False):
     """Move ``sim.positions`` (free nodes, in place) to rest at ``sim.spring_rest``.
 
     ``sim`` is a :class:`asagao_ros.core.simulation.Simulation` (read: its config, springs
@@ -700,6 +747,10 @@ def solve_equilibrium(sim, *, residual_n=1e-8, max_iterations=200000, history=8,
     loose = max(residual_n, 1e-6) if substep_residual_n is None else float(substep_residual_n)
     stats = np.zeros(_ST_SIZE)
     x = sim.positions
+    if keep_cells_oriented:
+        cells, tet_sign = _free_cells(sim)
+    else:
+        cells, tet_sign = np.zeros((0, 8), np.int32), np.zeros(0)
     for k in range(1, substeps + 1):
         if k < substeps:
             s0 = np.asarray(start_rest)[active]
@@ -714,7 +765,7 @@ def solve_equilibrium(sim, *, residual_n=1e-8, max_iterations=200000, history=8,
                sim._collision_state, scope, bool(cfg.axis_window), cfg.contact_margin_m,
                cfg.contact_thickness_m, cfg.contact_stiffness, cfg.contact_offset_m, 0.0,
                tol, left, int(history), move, float(reach_min_fraction), int(stall_window),
-               bool(audit), stats)
+               cells, tet_sign, bool(audit), stats)
     if not np.all(np.isfinite(x)):
         raise FloatingPointError('the equilibrium solve produced non-finite positions')
     sim.velocities[:] = 0.0
@@ -742,7 +793,20 @@ def solve_equilibrium(sim, *, residual_n=1e-8, max_iterations=200000, history=8,
         base_contacts=int(stats[_ST_BASE]), substeps=int(substeps),
         stalled=bool(stats[_ST_STALLED]), last_move_m=float(stats[_ST_LAST_MOVE]),
         energy_change_j=float(stats[_ST_ENERGY_CHANGE]), crossings=int(stats[_ST_CROSSINGS]),
-        switches=int(stats[_ST_SWITCHES]))
+        switches=int(stats[_ST_SWITCHES]), inversions=int(stats[_ST_INVERSIONS]))
+
+
+def _free_cells(sim):
+    """Cells with a free corner and the sign of their volume at the bloom, [k, 8] int32
+    and [k] float64."""
+    cells = sim.topology.cells
+    free = ~sim.fixed_mask
+    cells = np.ascontiguousarray(cells[free[cells].any(axis=1)], dtype=np.int32)
+    b = sim.bloom_positions
+    corners = b[cells[:, _KUHN]]  # [k, 6, 4, 3]
+    edges = corners[:, :, 1:, :] - corners[:, :, :1, :]
+    cell_sign = np.sign((np.linalg.det(edges) * _KUHN_PARITY).sum(axis=1))
+    return cells, np.ascontiguousarray(cell_sign)
 
 
 def _collision_triangles(sim):

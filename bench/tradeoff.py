@@ -1,0 +1,372 @@
+"""Speed against accuracy: every speed knob of the core, measured on the pillar and the
+flower against one reference, as a table and a plot.
+
+    python bench/tradeoff.py [--quick] [--repeats 3] [--json] [--no-write]
+
+Each setting fades the scene (gamma_i 0.7, gamma_o 0.05) from the bloom for the plant time
+(5 h; ``--quick``: the pillar to 1.5 h and the flower's first long step) and is compared,
+long step by long step, with the reference of :mod:`bench.reference` (the paper's dynamics
+run to a 1e-8 N residual, cached under ``bench/.cache``): RMS and largest node distance
+[mm], tip curl difference [deg], the largest residual force [N], the worst over the fade.
+Wall time is the stepping only (not the bloom, not the error measure), the median of
+``--repeats`` runs for settings that take under 20 s (one run otherwise), after a warm-up
+that compiles the kernels. Knobs: the solver (dynamics / quasi-static), tau, delta_x, the
+residual tolerance, resolution D, collision scope (none / tips_first / all), the paper's
+axis window against the grid, the fixed lower half, and the presets of ``params/``.
+Scene costs: a garden of N flowers and resolution D, per long step.
+
+Writes ``msg_docs/tradeoff.md`` (the table) and ``msg_docs/img/tradeoff.png`` (wall time
+against RMS error, one labelled point per setting) unless ``--no-write``.
+"""
+import argparse
+import dataclasses
+import json
+import math
+import os
+import statistics
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import yaml
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, '..'))
+sys.path.insert(0, HERE)
+
+import reference  # noqa: E402
+
+from asagao_ros.core import quasistatic  # noqa: E402
+from asagao_ros.core.simulation import SimConfig, Simulation  # noqa: E402
+
+REPO = os.path.join(HERE, '..')
+TABLE_PATH = os.path.join(REPO, 'msg_docs', 'tradeoff.md')
+PLOT_PATH = os.path.join(REPO, 'msg_docs', 'img', 'tradeoff.png')
+PRESETS = ('paper', 'accurate', 'fast', 'live')
+# Settings slower than this are timed once.
+REPEAT_BELOW_S = 20.0
+
+# Preset keys the node does not have yet: the solver choice. Until `solver` and
+# `residual_tolerance_n` are SimConfig fields (and so parameters), a preset that uses the
+# quasi-static solver states it here; params/<name>.yaml holds the rest.
+PRESET_SOLVER = {
+    'accurate': dict(solver='quasistatic', residual_n=1e-6, max_iterations=3000),
+    'fast': dict(solver='quasistatic', residual_n=1e-4, max_iterations=400),
+}
+
+
+@dataclass
+class Setting:
+    """One row: a scene, what changes from the scene's defaults, and the solver."""
+
+    scene: str
+    label: str
+    knob: str
+    overrides: dict = field(default_factory=dict)
+    solver: str = 'dynamics'
+    residual_n: float = 1e-8
+    max_iterations: int = 5000
+    preset: str = ''
+
+
+def qs(scene, label, residual_n, max_iterations=5000, **overrides):
+    return Setting(scene, label, 'solver', overrides, 'quasistatic', residual_n,
+                   max_iterations)
+
+
+def settings(quick):
+    """The sweep. Every row changes one knob from the scene's defaults (tau 0.4 ms,
+    delta_x 1e-6 m, D 20, collision 'all' on the grid, lower half fixed)."""
+    rows = []
+    for scene in ('pillar', 'flower'):
+        s = scene
+        rows += [
+            Setting(s, 'dynamics (defaults)', 'baseline'),
+            Setting(s, 'delta_x 1e-5 m', 'delta_x', dict(delta_x_m=1e-5)),
+            Setting(s, 'delta_x 1e-7 m', 'delta_x', dict(delta_x_m=1e-7, max_short_steps=40000)),
+            qs(s, 'quasi-static 1e-4 N', 1e-4, 1000),
+            qs(s, 'quasi-static 1e-6 N', 1e-6, 3000),
+            qs(s, 'quasi-static 1e-8 N', 1e-8, 8000),
+        ]
+        if quick:
+            continue
+        rows += [
+            Setting(s, 'tau 0.2 ms', 'tau', dict(tau_s=2e-4)),
+            Setting(s, 'tau 0.5 ms', 'tau', dict(tau_s=5e-4)),
+            Setting(s, 'collision none', 'collision', dict(collision_scope='none')),
+            Setting(s, 'collision tips_first', 'collision', dict(collision_scope='tips_first')),
+            Setting(s, 'axis window (paper)', 'axis_window', dict(axis_window=True)),
+            Setting(s, 'lower half free', 'fix_lower_half', dict(fix_lower_half=False)),
+            Setting(s, 'D 10', 'resolution', dict(sections=10)),
+        ]
+        if scene == 'pillar':
+            rows += [Setting(s, 'delta_x 1e-8 m', 'delta_x',
+                             dict(delta_x_m=1e-8, max_short_steps=200000)),
+                     Setting(s, 'D 40', 'resolution', dict(sections=40))]
+    for name in PRESETS:
+        rows.append(preset_setting(name))
+    return rows
+
+
+def preset_values(name):
+    """{key: value} of params/<name>.yaml."""
+    with open(os.path.join(REPO, 'params', f'{name}.yaml'), encoding='utf-8') as f:
+        return yaml.safe_load(f)['/**']['ros__parameters']
+
+
+def preset_setting(name):
+    values = preset_values(name)
+    fields = {f.name for f in dataclasses.fields(SimConfig)}
+    overrides = {k: v for k, v in values.items() if k in fields and k != 'scene'}
+    scene = values.get('scene', 'flower')
+    extra = PRESET_SOLVER.get(name, {})
+    return Setting(scene, f'preset {name}', 'preset', overrides,
+                   extra.get('solver', 'dynamics'), extra.get('residual_n', 1e-8),
+                   extra.get('max_iterations', 5000), preset=name)
+
+
+def base_config(scene):
+    return SimConfig(scene=scene)
+
+
+def fade(setting, end_h):
+    """Run one fade; returns (wall_s, sim_after, per-step list of (sim snapshot dict))."""
+    cfg = base_config(setting.scene).replace(**setting.overrides)
+    sim = Simulation(cfg)
+    states = []
+    wall = 0.0
+    steps = 0
+    converged = 0
+    for h in reference.plant_hours(cfg, end_h):
+        start = time.perf_counter()
+        if setting.solver == 'quasistatic':
+            rep = quasistatic.long_step(sim, h - sim.plant_time_h,
+                                        residual_n=setting.residual_n,
+                                        max_iterations=setting.max_iterations)
+            steps += rep.iterations
+            converged += rep.converged
+        else:
+            rep = sim.long_step(h - sim.plant_time_h)
+            steps += rep.short_steps
+            converged += rep.settled
+        wall += time.perf_counter() - start
+        states.append(sim.positions.copy())
+    return wall, sim, states, steps, converged
+
+
+def measure(setting, end_h, repeats, refs):
+    """Time (median of repeats) and error of one setting."""
+    wall, sim, states, steps, converged = fade(setting, end_h)
+    walls = [wall]
+    if wall < REPEAT_BELOW_S:
+        for _ in range(repeats - 1):
+            walls.append(fade(setting, end_h)[0])
+    ref_sim, ref = refs[setting.scene]
+    nodes = reference.comparable_nodes(sim.topology, ref_sim.topology)
+    errors = []
+    penetrations = 0
+    for k, x in enumerate(states):
+        sim.positions[:] = x
+        sim.plant_time_h = float(ref['hours'][k])
+        sim._update_rest_lengths()
+        errors.append(reference.step_error(sim, ref, k, nodes))
+    penetrations = sim.penetrations()
+    worst = {key: max(e[key] for e in errors) for key in errors[0]}
+    return {
+        'scene': setting.scene, 'label': setting.label, 'knob': setting.knob,
+        'preset': setting.preset, 'solver': setting.solver,
+        'wall_s': statistics.median(walls), 'walls_s': walls, 'steps': steps,
+        'long_steps': len(states), 'converged': converged,
+        'penetrations_end': penetrations, **worst,
+        'per_step': errors,
+    }
+
+
+def scene_costs(quick):
+    """Wall time [s] of one long step (the first) per scene: the flower at D 10/20/40 and
+    gardens of N flowers (each its own Simulation; dynamics, defaults)."""
+    from asagao_ros.core.garden import Garden
+    rows = []
+    for sections in ((10, 20) if quick else (10, 20, 40)):
+        sim = Simulation(SimConfig(scene='flower', sections=sections))
+        start = time.perf_counter()
+        rep = sim.long_step()
+        rows.append({'scene': f'flower D {sections}', 'nodes': sim.topology.node_count,
+                     'free_nodes': int(sim.free_nodes.shape[0]),
+                     'wall_s': time.perf_counter() - start, 'short_steps': rep.short_steps})
+    for count in ((1, 2) if quick else (1, 2, 4)):
+        positions = [(0.1 * k, 0.0, 0.0) for k in range(count)]
+        garden = Garden(SimConfig(scene='flower'), positions)
+        start = time.perf_counter()
+        garden.long_step()
+        rows.append({'scene': f'garden of {count}', 'nodes': garden.node_count,
+                     'free_nodes': garden.free_node_count,
+                     'wall_s': time.perf_counter() - start,
+                     'short_steps': sum(r.short_steps for r in garden.last_reports)})
+    return rows
+
+
+def warm_up():
+    """Compile every kernel before anything is timed."""
+    for scene in ('pillar',):
+        sim = Simulation(SimConfig(scene=scene))
+        sim.long_step(max_short_steps=50)
+        quasistatic.long_step(sim, residual_n=1e-3, max_iterations=20)
+        sim = Simulation(SimConfig(scene=scene, collision_scope='tips_first',
+                                   axis_window=True))
+        sim.long_step(max_short_steps=50)
+        quasistatic.long_step(sim, residual_n=1e-3, max_iterations=20)
+
+
+def _fmt(value, digits=3):
+    if value == 0:
+        return '0'
+    if abs(value) >= 100 or abs(value) < 1e-2:
+        return f'{value:.2g}' if abs(value) < 1e-2 else f'{value:.0f}'
+    return f'{value:.{digits}g}'
+
+
+def markdown(results, costs, meta):
+    lines = [
+        '# Speed against accuracy',
+        '',
+        '<!-- generated by bench/tradeoff.py; do not edit -->',
+        '',
+        f"Generated by `python bench/tradeoff.py{' --quick' if meta['quick'] else ''}` "
+        f"({meta['date']}, {meta['cpu']}; 2 cores shared with other work, so times are "
+        'upper bounds). Every row fades the scene with gamma_i 0.7 and gamma_o 0.05 from '
+        f"the bloom to {meta['end_h']} and changes one knob from the defaults (dynamics, "
+        'tau 0.4 ms, delta_x 1e-6 m, D 20, collision `all` on the grid, lower half fixed). '
+        'Error: against the reference (the paper\'s dynamics run to a 1e-8 N residual per '
+        'long step, or to the cap where the contacts chatter; `bench/reference.py`), the '
+        'worst over the long steps of the RMS and the largest node distance, the tip curl '
+        'difference and the largest residual force (springs, gravity, resting contacts). '
+        'Time: the stepping only, median of repeats. `steps`: short steps (dynamics) or '
+        'L-BFGS iterations (quasi-static); `rest`: long steps that settled (dynamics, by '
+        'delta_x) or reached the residual (quasi-static); `pen`: nodes inside the petal at '
+        'the end.',
+        '',
+    ]
+    for scene in ('pillar', 'flower'):
+        ref = meta['reference'][scene]
+        lines += [f'## {scene}', '',
+                  f"Reference: {ref['short_steps']} short steps in all; its residual per long "
+                  f"step {', '.join(_fmt(r) for r in ref['residual_n'])} N.", '',
+                  '| setting | solver | wall s | steps | rest | RMS mm | max mm | curl deg '
+                  '| residual N | pen |',
+                  '|---|---|---:|---:|---:|---:|---:|---:|---:|---:|']
+        for r in results:
+            if r['scene'] != scene:
+                continue
+            label = f"**{r['label']}**" if r['preset'] else r['label']
+            lines.append(
+                f"| {label} | {r['solver']} | {_fmt(r['wall_s'])} | {r['steps']} | "
+                f"{r['converged']}/{r['long_steps']} | {_fmt(r['rms_mm'])} | "
+                f"{_fmt(r['max_mm'])} | {_fmt(r['curl_deg'])} | {r['residual_n']:.1e} | "
+                f"{r['penetrations_end']} |")
+        lines.append('')
+    lines += ['## Cost per scene', '',
+              'One long step (the first, 0 to 0.5 h) with the defaults. A garden is N '
+              'flowers, each its own `Simulation` sharing the one bloom; no contact is '
+              'tested between flowers whose bounding spheres are apart.', '',
+              '| scene | nodes | free nodes | wall s | short steps |',
+              '|---|---:|---:|---:|---:|']
+    for c in costs:
+        lines.append(f"| {c['scene']} | {c['nodes']} | {c['free_nodes']} | "
+                     f"{_fmt(c['wall_s'])} | {c['short_steps']} |")
+    lines.append('')
+    return '\n'.join(lines)
+
+
+def plot(results, path):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.5))
+    for ax, scene in zip(axes, ('pillar', 'flower')):
+        rows = [r for r in results if r['scene'] == scene]
+        for r in rows:
+            marker = 's' if r['solver'] == 'quasistatic' else 'o'
+            color = 'tab:red' if r['preset'] else (
+                'tab:green' if r['solver'] == 'quasistatic' else 'tab:blue')
+            ax.scatter(max(r['wall_s'], 1e-3), max(r['rms_mm'], 1e-4), marker=marker,
+                       color=color, zorder=3)
+            ax.annotate(r['label'], (max(r['wall_s'], 1e-3), max(r['rms_mm'], 1e-4)),
+                        fontsize=7, xytext=(4, 3), textcoords='offset points')
+        ax.set_xscale('log')
+        ax.set_yscale('log')
+        ax.set_xlabel('wall time of the fade [s]')
+        ax.set_ylabel('worst RMS node distance to the reference [mm]')
+        ax.set_title(f'{scene}: circles dynamics, squares quasi-static, red presets')
+        ax.grid(True, which='both', alpha=0.3)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--quick', action='store_true', help='a subset in under a minute')
+    parser.add_argument('--repeats', type=int, default=3)
+    parser.add_argument('--json', action='store_true')
+    parser.add_argument('--no-write', action='store_true')
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    end = {'pillar': 1.5 if args.quick else None, 'flower': 0.5 if args.quick else None}
+    refs = {}
+    meta_ref = {}
+    for scene in ('pillar', 'flower'):
+        cfg = base_config(scene)
+        ref = reference.load_or_compute(cfg, end_h=end[scene], verbose=not args.json)
+        refs[scene] = (Simulation(cfg), ref)
+        meta_ref[scene] = {'short_steps': int(np.sum(ref['short_steps'])),
+                           'residual_n': [float(r) for r in ref['residual_n']]}
+    warm_up()
+    results = []
+    for setting in settings(args.quick):
+        end_h = end[setting.scene]
+        if args.quick and setting.preset:
+            continue
+        r = measure(setting, end_h, args.repeats, refs)
+        results.append(r)
+        if not args.json:
+            print(f"{r['scene']:6s} {r['label']:28s} {r['wall_s']:8.3f} s  RMS "
+                  f"{r['rms_mm']:7.3f} mm  max {r['max_mm']:7.3f} mm  curl "
+                  f"{r['curl_deg']:6.2f} deg  residual {r['residual_n']:.1e} N  "
+                  f"rest {r['converged']}/{r['long_steps']}  pen {r['penetrations_end']}",
+                  flush=True)
+    costs = scene_costs(args.quick)
+    meta = {'quick': args.quick, 'date': time.strftime('%Y-%m-%d'),
+            'cpu': _cpu_name(), 'reference': meta_ref,
+            'end_h': '1.5 h (pillar) and 0.5 h (flower)' if args.quick else '5 h',
+            'total_s': time.perf_counter() - start}
+    if not args.no_write:
+        with open(TABLE_PATH, 'w', encoding='utf-8') as f:
+            f.write(markdown(results, costs, meta))
+        plot(results, PLOT_PATH)
+    if args.json:
+        for r in results:
+            r.pop('per_step')
+        print(json.dumps({'results': results, 'scene_costs': costs, 'meta': meta},
+                         indent=1))
+    else:
+        for c in costs:
+            print(f"{c['scene']:14s} {c['nodes']:5d} nodes  {c['wall_s']:7.3f} s")
+        print(f"total {meta['total_s']:.0f} s")
+
+
+def _cpu_name():
+    try:
+        with open('/proc/cpuinfo', encoding='utf-8') as f:
+            for line in f:
+                if line.startswith('model name'):
+                    return line.split(':', 1)[1].strip()
+    except OSError:
+        pass
+    return 'unknown CPU'
+
+
+if __name__ == '__main__':
+    main()
