@@ -258,3 +258,20 @@ def test_no_node_ends_inside_the_petal_in_a_full_flower_fade():
         assert report.settled
         assert sim.penetrations() == 0, f'at {sim.plant_time_h} h'
     assert sim.tip_metrics()['flower_radius_m'] < 0.5 * 0.0324
+
+
+def test_grid_broad_phase_stays_small_when_a_node_is_flung_far_away():
+    """A diverging run can throw a node kilometres off; the dense grid must not grow with
+    the scene's extent (it once allocated gigabytes here) and must find the same pairs as
+    the axis window."""
+    from asagao_ros.core.collision import build_candidate_pairs
+    sim = Simulation(SimConfig(scene='pillar'))
+    x = sim.positions.copy()
+    far = int(sim.free_nodes[-1])
+    x[far] = (1.0e3, -2.0e3, 5.0e2)
+    args = (x, sim.free_nodes, sim.collision_triangles, sim.nbr_ptr, sim.nbr_idx,
+            sim.config.contact_margin_m)
+    grid = set(zip(*build_candidate_pairs(*args, False)))
+    window = set(zip(*build_candidate_pairs(*args, True)))
+    assert grid == window
+    assert grid and all(node != far for node, _ in grid)

@@ -53,10 +53,11 @@ def _range(name):
     return low, high
 
 
-@pytest.fixture(scope='module')
+@pytest.fixture
 def capped_core(tmp_path_factory):
     """Every relaxation of the core capped at SHORT_STEP_CAP short steps; blooms cached in
-    a temporary directory (so the draws leave nothing behind)."""
+    a temporary directory (so the draws leave nothing behind). Function-scoped: the
+    uncapped edge tests below must see the real core."""
     relax = simulation_module.relax
     index = list(inspect.signature(relax.py_func).parameters).index('max_steps')
 

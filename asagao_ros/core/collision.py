@@ -143,9 +143,18 @@ def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axi
     for d in range(3):
         lo[d] = np.min(box[:, d]) - margin
     cell = max(2.0 * margin, np.median(extent))
+    span = np.empty(3)
+    for d in range(3):
+        span[d] = np.max(box[:, 3 + d]) + margin - lo[d]
+    # A scene spread far apart (a node flung off by a diverging run) would make the dense
+    # grid huge: cells grow until there are at most a few per face (still exact, only
+    # more candidates per cell).
+    limit = max(4096.0, 8.0 * t_count)
+    while (span[0] / cell + 1.0) * (span[1] / cell + 1.0) * (span[2] / cell + 1.0) > limit:
+        cell *= 1.5
     dims = np.empty(3, dtype=np.int64)
     for d in range(3):
-        dims[d] = int((np.max(box[:, 3 + d]) + margin - lo[d]) / cell) + 1
+        dims[d] = int(span[d] / cell) + 1
     n_cells = dims[0] * dims[1] * dims[2]
     counts = np.zeros(n_cells + 1, dtype=np.int64)
     for pass_ in range(2):
