@@ -33,6 +33,8 @@ def status_values(sim, report, *, state, wall_per_frame_s, realtime_factor,
         ('contraction_outer', f'{1.0 - fo:.6g}'),
         ('short_steps', str(report.short_steps if report else 0)),
         ('settled', str(bool(report.settled) if report else True).lower()),
+        ('solver', cfg.solver),
+        ('residual_n', f'{report.residual_n:.3g}' if report else 'nan'),
         ('contacts', str(report.contacts if report else 0)),
         ('penetrations', str(penetrations if penetrations is not None
                              else (report.crossings if report else 0))),

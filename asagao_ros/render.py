@@ -246,11 +246,12 @@ def _long_step(sim, hours, cap, stop, on_slice, slicer):
     steps = first.short_steps
     while not reports[-1].settled and steps < cap and not stop():
         on_slice(steps)
-        more = sim.relax(max_short_steps=min(slicer.steps, cap - steps))
+        # A long step of no plant time continues the current one with either solver.
+        more = sim.long_step(0.0, max_short_steps=min(slicer.steps, cap - steps))
         slicer.update(more)
         reports.append(more)
         steps += more.short_steps
-        if more.short_steps == 0:
+        if more.short_steps == 0 or more.stalled:
             break
     last = reports[-1]
     return LongStepReport(
@@ -258,7 +259,8 @@ def _long_step(sim, hours, cap, stop, on_slice, slicer):
         hit_cap=not last.settled and steps >= cap,
         contacts=sum(r.contacts for r in reports), crossings=sum(r.crossings for r in reports),
         base_contacts=sum(r.base_contacts for r in reports), last_move_m=last.last_move_m,
-        wall_s=sum(r.wall_s for r in reports))
+        wall_s=sum(r.wall_s for r in reports), residual_n=last.residual_n,
+        stalled=last.stalled)
 
 
 def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=None,

@@ -56,7 +56,8 @@ _MIN_FRAME_STEPS = 1
 _EXIT_LINGER_S = 1.0
 
 # Core config fields that the core reads on every call and the node may change live.
-_LIVE_CONFIG = ('delta_x_m', 'long_step_h', 'max_short_steps')
+_LIVE_CONFIG = ('delta_x_m', 'long_step_h', 'max_short_steps', 'solver',
+                'residual_tolerance_n')
 # Parameters that change what the published Marker looks like without a step.
 _MARKER_PARAMS = ('frame_id', 'marker_ns', 'marker_id', 'position_m')
 
@@ -423,7 +424,7 @@ class AsagaoSimulator(Node):
         self._steps_since_advance += report.short_steps
         # Once plant time stops, the frames since it last moved are one long step, capped
         # at the core's max_short_steps as a long step is.
-        self._settled = report.settled or \
+        self._settled = report.settled or report.stalled or \
             self._steps_since_advance >= self._sim.config.max_short_steps
         if report.short_steps > 0:
             cost = report.wall_s / report.short_steps

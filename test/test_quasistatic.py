@@ -134,3 +134,21 @@ def test_bad_options_are_refused(kwargs, match):
     sim = Simulation(SimConfig(scene='pillar'))
     with pytest.raises(ValueError, match=match):
         quasistatic.solve_equilibrium(sim, **kwargs)
+
+
+def test_simulation_long_step_uses_the_configured_solver_to_its_tolerance():
+    cfg = SimConfig(scene='pillar', solver='quasistatic', residual_tolerance_n=1e-7)
+    sim = Simulation(cfg)
+    for _ in range(2):
+        report = sim.long_step()
+        assert report.settled and not report.hit_cap
+        assert report.residual_n < 1e-7
+        assert quasistatic.equilibrium_residual(sim) == pytest.approx(report.residual_n)
+    # Switching solver mid-run continues from the current state.
+    sim.config = sim.config.replace(solver='dynamics')
+    report = sim.long_step()
+    assert np.isnan(report.residual_n) and report.short_steps > 0
+    with pytest.raises(ValueError, match='solver'):
+        Simulation(cfg.replace(solver='newton'))
+    with pytest.raises(ValueError, match='residual_tolerance_n'):
+        Simulation(cfg.replace(residual_tolerance_n=0.0))

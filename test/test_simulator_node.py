@@ -366,6 +366,25 @@ def test_pause_step_reset(harness):
     assert client.plant_time() == pytest.approx(0.3)
 
 
+def test_solver_switches_to_quasistatic_while_running(harness):
+    sim, client = harness(scene='pillar', plant_hours_per_second=0.5, long_step_h=0.25)
+    assert client.set_paused(True).success
+    paused_at = sim.simulation.plant_time_h
+    results = client.set(solver='quasistatic', residual_tolerance_n=1e-7)
+    assert all(r.successful for r in results), [r.reason for r in results]
+    refused = client.set(solver='newton')[0]
+    assert not refused.successful and 'dynamics, quasistatic' in refused.reason
+    assert client.get('solver').string_value == 'quasistatic'
+    response = client.trigger(client.step)
+    assert response.success, response.message
+    client.spin_until(lambda: client.state.get('solver') == 'quasistatic'
+                      and client.state.get('settled') == 'true'
+                      and client.plant_time() == pytest.approx(paused_at + 0.25, rel=1e-5),
+                      20.0, 'a quasi-static long step at rest')
+    assert float(client.state['residual_n']) < 1e-7
+    assert sim.simulation.config.solver == 'quasistatic'
+
+
 # ----- the process ----------------------------------------------------------------------
 
 def _wait_running(client, proc, timeout=START_TIMEOUT_S):

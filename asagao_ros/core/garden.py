@@ -114,16 +114,19 @@ class Garden:
         return pairs
 
     # ----- stepping -----------------------------------------------------------------
-    def long_step(self, hours=None, *, solver='dynamics', max_short_steps=None,
+    def long_step(self, hours=None, *, solver=None, max_short_steps=None,
                   **quasistatic_options):
         """Advance every flower by one long step (``hours`` [h], default the config's).
 
-        ``solver`` 'dynamics' (the paper's short steps, ``max_short_steps`` cap) or
-        'quasistatic' (:func:`quasistatic.long_step`, options passed on). Returns the
-        per-flower reports (also kept as ``last_reports``)."""
+        ``solver`` None (the configuration's ``solver``), 'dynamics' (the paper's short
+        steps, ``max_short_steps`` cap) or 'quasistatic' (:func:`quasistatic.long_step`,
+        options passed on). Returns the per-flower reports (also kept as
+        ``last_reports``)."""
         reports = []
         for flower in self.flowers:
-            if solver == 'quasistatic':
+            if solver is None:
+                reports.append(flower.long_step(hours, max_short_steps=max_short_steps))
+            elif solver == 'quasistatic':
                 reports.append(quasistatic.long_step(flower, hours, **quasistatic_options))
             elif solver == 'dynamics':
                 reports.append(flower.long_step(hours, max_short_steps=max_short_steps))

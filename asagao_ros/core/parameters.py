@@ -27,7 +27,7 @@ import math
 from dataclasses import dataclass
 
 from .clock import DEFAULT_PLANT_HOURS_PER_SECOND
-from .simulation import COLLISION_SCOPES, SCENES, SimConfig
+from .simulation import COLLISION_SCOPES, SCENES, SOLVERS, SimConfig
 
 DOUBLE, INTEGER, BOOL, STRING, DOUBLE_ARRAY = 'double', 'integer', 'bool', 'string', 'double[]'
 STARTUP, RESET, LIVE = 'startup', 'reset', 'live'
@@ -174,8 +174,14 @@ PARAMETERS = (
          'less than this in one short step', LIVE, (1e-9, 1e-3, 0.0)),
     _cfg('long_step_h', 'h', 'Plant time of one long step, as advanced by ~/step', LIVE,
          (0.001, 10.0, 0.0)),
-    _cfg('max_short_steps', '', 'Most short steps of one long step: once plant time stops, '
-         'the flower counts as settled after this many', LIVE, (1, 100000000, 1)),
+    _cfg('max_short_steps', '', 'Most short steps (or quasi-static solver iterations) of '
+         'one long step: once plant time stops, the flower counts as settled after this '
+         'many', LIVE, (1, 100000000, 1)),
+    _cfg('solver', '', 'How a long step reaches rest: the paper\'s short steps until '
+         'delta_x_m (dynamics), or an L-BFGS equilibrium solve on the same forces until '
+         'residual_tolerance_n (quasistatic)', LIVE, choices=SOLVERS),
+    _cfg('residual_tolerance_n', 'N', 'Quasi-static solver: a long step is done when the '
+         'largest net force on a free node is below this', LIVE, (1e-12, 1.0, 0.0)),
     _cfg('collision_scope', '', 'Nodes tested against faces: none, the tips until the '
          'first contact then all (tips_first), or all', RESET,
          choices=tuple(COLLISION_SCOPES)),

@@ -55,11 +55,11 @@ from .collision import (build_candidate_pairs, contact_forces, count_crossings,
                         resolve_contacts)
 from .kernels import spring_forces
 from .penetration import _KUHN
+from .relaxation import SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST
 
 # Orientation of the Kuhn tetrahedra of penetration._KUHN in a right-handed cell: the
 # cell's volume is the sum of their volumes times these signs.
 _KUHN_PARITY = np.array([1.0, -1.0, -1.0, 1.0, 1.0, -1.0])
-from .relaxation import SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST
 
 SCOPES = {'none': SCOPE_NONE, 'tips_first': SCOPE_TIPS_FIRST, 'all': SCOPE_ALL}
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import quasistatic
 from . import topology as topo
 from .bloom import (bloom_rest_factors, place_radially, span_membrane,
                     upright_pillar_positions)
@@ -26,6 +27,9 @@ from .stability import largest_stiffness_eigenvalue, stable_tau
 from .wilt import WiltSchedule
 
 SCENES = ('pillar', 'flower')
+# How a long step reaches rest: the paper's short steps, or an equilibrium solve
+# (:mod:`asagao_ros.core.quasistatic`) on the same forces.
+SOLVERS = ('dynamics', 'quasistatic')
 COLLISION_SCOPES = {'none': SCOPE_NONE, 'tips_first': SCOPE_TIPS_FIRST, 'all': SCOPE_ALL}
 
 
@@ -72,6 +76,8 @@ class SimConfig:
     contact_stiffness: float = 300.0     # [N/m] of that push
     fix_lower_half: bool = True          # the paper's cut (2.5): the tube is not stepped
     audit_crossings: bool = False
+    solver: str = 'dynamics'             # 'quasistatic': L-BFGS to residual_tolerance_n
+    residual_tolerance_n: float = 1e-6   # [N] the quasi-static solver's stopping rule
 
     def replace(self, **changes):
         """A copy with ``changes`` applied."""
@@ -92,6 +98,8 @@ class LongStepReport:
     last_move_m: float
     wall_s: float
     rebuilds: int = 0
+    residual_n: float = math.nan  # [N] largest net force at the end (quasi-static only)
+    stalled: bool = False         # the quasi-static line search found no further decrease
 
 
 @dataclass
@@ -123,6 +131,8 @@ def validate_config(cfg):
     """Raise ValueError naming the first parameter outside its domain."""
     if cfg.scene not in SCENES:
         raise ValueError(f"scene must be one of {SCENES}, got {cfg.scene!r}")
+    if cfg.solver not in SOLVERS:
+        raise ValueError(f'solver must be one of {SOLVERS}, got {cfg.solver!r}')
     if cfg.collision_scope not in COLLISION_SCOPES:
         raise ValueError(f'collision_scope must be one of {tuple(COLLISION_SCOPES)}, '
                          f'got {cfg.collision_scope!r}')
@@ -130,7 +140,8 @@ def validate_config(cfg):
                 'thickness_base_m', 'thickness_tip_m', 'node_mass_kg', 'k_pillar_along',
                 'k_pillar_across', 'k_pillar_diagonal', 'k_membrane_along',
                 'k_membrane_across', 'k_membrane_diagonal', 'fade_duration_h', 'alpha',
-                'tau_s', 'delta_x_m', 'long_step_h', 'contact_margin_m')
+                'tau_s', 'delta_x_m', 'long_step_h', 'contact_margin_m',
+                'residual_tolerance_n')
     for name in positive:
         value = getattr(cfg, name)
         if not (math.isfinite(value) and value > 0):
@@ -354,7 +365,11 @@ class Simulation:
         return inv
 
     def long_step(self, hours=None, *, max_short_steps=None):
-        """Advance plant time by ``hours`` [h] (default ``long_step_h``), contract, relax.
+        """Advance plant time by ``hours`` [h] (default ``long_step_h``), contract, and
+        bring the scene to rest with the configured ``solver``: the paper's short steps
+        until every node moves less than ``delta_x_m``, or the quasi-static solve until
+        the largest net force is below ``residual_tolerance_n``. ``max_short_steps``
+        (default the config's) caps the short steps or solver iterations.
 
         Returns a :class:`LongStepReport`. A non-finite state raises FloatingPointError.
         """
@@ -362,9 +377,29 @@ class Simulation:
         dt = cfg.long_step_h if hours is None else float(hours)
         if dt < 0:
             raise ValueError(f'a long step cannot go back in time (hours = {dt})')
+        previous = self.spring_rest.copy()
         self.plant_time_h += dt
         self._update_rest_lengths()
+        if cfg.solver == 'quasistatic':
+            return self.solve_rest(previous, max_iterations=max_short_steps)
         return self.relax(max_short_steps=max_short_steps)
+
+    def solve_rest(self, start_rest=None, *, max_iterations=None):
+        """Solve the rest state at the current rest lengths (quasi-static long step),
+        warm-started from the current positions; ``start_rest`` the rest lengths they
+        rest at (default the current ones)."""
+        cfg = self.config
+        cap = cfg.max_short_steps if max_iterations is None else int(max_iterations)
+        report = quasistatic.solve_equilibrium(
+            self, residual_n=cfg.residual_tolerance_n, max_iterations=cap,
+            start_rest=self.spring_rest if start_rest is None else start_rest)
+        return LongStepReport(
+            hours=self.plant_time_h, short_steps=report.iterations, settled=report.converged,
+            hit_cap=not report.converged and report.iterations >= cap,
+            contacts=report.contacts, crossings=report.crossings,
+            base_contacts=report.base_contacts, last_move_m=report.last_move_m,
+            wall_s=report.wall_s, rebuilds=report.rebuilds, residual_n=report.residual_n,
+            stalled=report.stalled)
 
     def relax(self, *, max_short_steps=None, delta_x_m=None):
         """Run short steps at the current rest lengths until stable or the cap."""
