@@ -4,12 +4,17 @@
                                  [--param NAME:=VALUE ...]
 
 Starts ``python -m asagao_ros.recorder_node`` and ``python -m asagao_ros.simulator_node``
-as two child processes (no ros2 launch needed), with ``ROS_AUTOMATIC_DISCOVERY_RANGE``
+as child processes (no ros2 launch needed), with ``ROS_AUTOMATIC_DISCOVERY_RANGE``
 (LOCALHOST unless the caller set it) and ``ROS_DOMAIN_ID`` (the caller's) passed on. The
 simulator holds the bloom until the recorder subscribes, so the file has the whole fade,
 and exits by itself once the fade is finished; then the recorder is stopped and the file
 closed. Ctrl-C (SIGINT) or SIGTERM stops both the same way; the exit code is 0 when both
 children ended cleanly.
+
+A garden (``params/garden.yaml``): a parameter file whose sections name nodes
+(``/asagao_a:`` beside ``/**:``) starts one simulator per named node, each under that
+name (so on ``/<name>/flower``), and the recorder records every flower topic. The run ends
+when every simulator has finished.
 """
 import argparse
 import os
@@ -17,6 +22,8 @@ import signal
 import subprocess
 import sys
 import time
+
+import yaml
 
 from asagao_ros import recording
 
@@ -49,9 +56,31 @@ def child_env(base=None):
     return env
 
 
-def simulator_command(params_file=None, params=()):
-    """The simulator child's command line."""
+def node_names(params_file):
+    """Fully qualified names of the nodes a ROS 2 parameter file has sections for
+    (``/name`` or ``/ns/name``), in file order; ``['/asagao']`` when it has only wildcard
+    sections (or no file). Raises ValueError naming a section that is not a node name."""
+    if not params_file:
+        return ['/asagao']
+    with open(params_file, encoding='utf-8') as f:
+        data = yaml.safe_load(f) or {}
+    names = []
+    for key in data:
+        if '*' in key:
+            continue
+        name = '/' + key.strip('/')
+        if not all(part.isidentifier() for part in name[1:].split('/')):
+            raise ValueError(f'{params_file}: section {key!r} is not a node name')
+        names.append(name)
+    return names or ['/asagao']
+
+
+def simulator_command(params_file=None, params=(), node='/asagao'):
+    """The simulator child's command line, for the node ``node`` (fully qualified)."""
     cmd = [sys.executable, '-m', 'asagao_ros.simulator_node', '--ros-args']
+    namespace, _, name = node.rpartition('/')
+    if node != '/asagao':
+        cmd += ['-r', f'__node:={name}'] + (['-r', f'__ns:={namespace}'] if namespace else [])
     if params_file:
         cmd += ['--params-file', params_file]
     # After the file, so these win.
@@ -61,10 +90,13 @@ def simulator_command(params_file=None, params=()):
     return cmd
 
 
-def recorder_command(output):
-    """The recorder child's command line."""
-    return [sys.executable, '-m', 'asagao_ros.recorder_node', '--ros-args',
-            '-p', f'output:={output}']
+def recorder_command(output, topics=None):
+    """The recorder child's command line; ``topics`` default the recorder's own."""
+    cmd = [sys.executable, '-m', 'asagao_ros.recorder_node', '--ros-args',
+           '-p', f'output:={output}']
+    if topics:
+        cmd += ['-p', 'topics:=[' + ','.join(f"'{t}'" for t in topics) + ']']
+    return cmd
 
 
 def _die_with_parent():
@@ -106,9 +138,11 @@ def main(argv=None):
         return 2
     try:
         output = recording.check_writable(args.output or recording.default_output_path())
-    except OSError as err:
+        nodes = node_names(args.params_file)
+    except (OSError, ValueError, yaml.YAMLError) as err:
         print(f'run_all: error: {err}', file=sys.stderr)
         return 2
+    flower_topics = [f'{node}/flower' for node in nodes]
 
     stop = []
     previous = {}
@@ -119,17 +153,21 @@ def main(argv=None):
         previous[signum] = signal.signal(signum, request_stop)
 
     env = child_env()
-    recorder = _spawn(recorder_command(output), env)
-    simulator = _spawn(simulator_command(args.params_file, args.param), env)
+    topics = None if nodes == ['/asagao'] else \
+        flower_topics + ['/diagnostics', '/parameter_events']
+    recorder = _spawn(recorder_command(output, topics), env)
+    simulators = [_spawn(simulator_command(args.params_file, args.param, node), env)
+                  for node in nodes]
     domain = env.get('ROS_DOMAIN_ID', '0')
     print(f'run_all: recording to {output}\n'
-          f'run_all: live: /asagao/flower (visualization_msgs/Marker, frame \'asagao\') and '
+          f'run_all: live: {", ".join(flower_topics)} (visualization_msgs/Marker) and '
           f'/diagnostics on ROS_DOMAIN_ID {domain}, '
           f'{env["ROS_AUTOMATIC_DISCOVERY_RANGE"]}\n'
           'run_all: to watch: open the MCAP in Foxglove (File > Open local file) once it is '
-          'closed, or live with RViz (fixed frame \'asagao\', Marker display on '
-          '/asagao/flower) or foxglove_bridge on the same domain\n'
-          'run_all: Ctrl-C stops both; otherwise they stop when the fade is finished',
+          'closed, or live with RViz (fixed frame as the frame_id parameter, default '
+          '\'asagao\'; a Marker display per flower topic) or foxglove_bridge on the same '
+          'domain\n'
+          'run_all: Ctrl-C stops everything; otherwise it stops when the fade is finished',
           flush=True)
 
     deadline = time.monotonic() + args.duration if args.duration > 0 else None
@@ -138,9 +176,11 @@ def main(argv=None):
         while reason is None:
             if stop:
                 reason = f'signal {signal.Signals(stop[0]).name}'
-            elif simulator.poll() is not None:
-                reason = ('the fade is finished' if simulator.returncode == 0
-                          else f'the simulator exited with {simulator.returncode}')
+            elif any(sim.poll() not in (None, 0) for sim in simulators):
+                code = next(sim.returncode for sim in simulators if sim.poll() not in (None, 0))
+                reason = f'a simulator exited with {code}'
+            elif all(sim.poll() == 0 for sim in simulators):
+                reason = 'the fade is finished'
             elif recorder.poll() is not None:
                 reason = f'the recorder exited with {recorder.returncode}'
             elif deadline is not None and time.monotonic() >= deadline:
@@ -149,12 +189,13 @@ def main(argv=None):
                 time.sleep(0.1)
         print(f'run_all: stopping ({reason})', flush=True)
     finally:
-        sim_code = _stop(simulator, 'the simulator')
+        sim_codes = [_stop(sim, f'the simulator {node}')
+                     for sim, node in zip(simulators, nodes)]
         rec_code = _stop(recorder, 'the recorder')
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     print(f'run_all: wrote {output}', flush=True)
-    return 0 if sim_code == 0 and rec_code == 0 else 1
+    return 0 if all(code == 0 for code in sim_codes) and rec_code == 0 else 1
 
 
 if __name__ == '__main__':

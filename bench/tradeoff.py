@@ -47,32 +47,27 @@ PRESETS = ('paper', 'accurate', 'fast', 'live')
 # Settings slower than this are timed once.
 REPEAT_BELOW_S = 20.0
 
-# Preset keys the node does not have yet: the solver choice. Until `solver` and
-# `residual_tolerance_n` are SimConfig fields (and so parameters), a preset that uses the
-# quasi-static solver states it here; params/<name>.yaml holds the rest.
-PRESET_SOLVER = {
-    'accurate': dict(solver='quasistatic', residual_n=1e-6, max_iterations=3000),
-    'fast': dict(solver='quasistatic', residual_n=1e-4, max_iterations=400),
-}
-
 
 @dataclass
 class Setting:
-    """One row: a scene, what changes from the scene's defaults, and the solver."""
+    """One row: a scene and the SimConfig fields that change from its defaults."""
 
     scene: str
     label: str
     knob: str
     overrides: dict = field(default_factory=dict)
-    solver: str = 'dynamics'
-    residual_n: float = 1e-8
-    max_iterations: int = 5000
     preset: str = ''
+
+    @property
+    def solver(self):
+        return self.overrides.get('solver', 'dynamics')
 
 
 def qs(scene, label, residual_n, max_iterations=5000, **overrides):
-    return Setting(scene, label, 'solver', overrides, 'quasistatic', residual_n,
-                   max_iterations)
+    """A quasi-static setting: residual_n [N] per long step, at most max_iterations."""
+    return Setting(scene, label, 'solver',
+                   dict(solver='quasistatic', residual_tolerance_n=residual_n,
+                        max_short_steps=max_iterations, **overrides))
 
 
 def settings(quick):
@@ -120,10 +115,7 @@ def preset_setting(name):
     fields = {f.name for f in dataclasses.fields(SimConfig)}
     overrides = {k: v for k, v in values.items() if k in fields and k != 'scene'}
     scene = values.get('scene', 'flower')
-    extra = PRESET_SOLVER.get(name, {})
-    return Setting(scene, f'preset {name}', 'preset', overrides,
-                   extra.get('solver', 'dynamics'), extra.get('residual_n', 1e-8),
-                   extra.get('max_iterations', 5000), preset=name)
+    return Setting(scene, f'preset {name}', 'preset', overrides, preset=name)
 
 
 def base_config(scene):
@@ -140,17 +132,10 @@ def fade(setting, end_h):
     converged = 0
     for h in reference.plant_hours(cfg, end_h):
         start = time.perf_counter()
-        if setting.solver == 'quasistatic':
-            rep = quasistatic.long_step(sim, h - sim.plant_time_h,
-                                        residual_n=setting.residual_n,
-                                        max_iterations=setting.max_iterations)
-            steps += rep.iterations
-            converged += rep.converged
-        else:
-            rep = sim.long_step(h - sim.plant_time_h)
-            steps += rep.short_steps
-            converged += rep.settled
+        rep = sim.long_step(h - sim.plant_time_h)
         wall += time.perf_counter() - start
+        steps += rep.short_steps
+        converged += rep.settled
         states.append(sim.positions.copy())
     return wall, sim, states, steps, converged
 
@@ -248,7 +233,7 @@ def markdown(results, costs, meta):
         'the end.',
         '',
     ]
-    for scene in ('pillar', 'flower'):
+    for scene in meta['reference']:
         ref = meta['reference'][scene]
         lines += [f'## {scene}', '',
                   f"Reference: {ref['short_steps']} short steps in all; its residual per long "
@@ -283,8 +268,9 @@ def plot(results, path):
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 2, figsize=(13, 5.5))
-    for ax, scene in zip(axes, ('pillar', 'flower')):
+    scenes = [s for s in ('pillar', 'flower') if any(r['scene'] == s for r in results)]
+    fig, axes = plt.subplots(1, len(scenes), figsize=(6.5 * len(scenes), 5.5), squeeze=False)
+    for ax, scene in zip(axes[0], scenes):
         rows = [r for r in results if r['scene'] == scene]
         for r in rows:
             marker = 's' if r['solver'] == 'quasistatic' else 'o'
@@ -312,12 +298,19 @@ def main(argv=None):
     parser.add_argument('--repeats', type=int, default=3)
     parser.add_argument('--json', action='store_true')
     parser.add_argument('--no-write', action='store_true')
+    parser.add_argument('--scenes', default='pillar,flower',
+                        help='comma-separated subset of pillar,flower')
+    parser.add_argument('--flower-hours', type=float, default=None,
+                        help='plant time of the flower fades [h] (default 5, --quick 0.5)')
     args = parser.parse_args(argv)
     start = time.perf_counter()
+    scenes = tuple(s for s in args.scenes.split(',') if s)
     end = {'pillar': 1.5 if args.quick else None, 'flower': 0.5 if args.quick else None}
+    if args.flower_hours is not None:
+        end['flower'] = args.flower_hours
     refs = {}
     meta_ref = {}
-    for scene in ('pillar', 'flower'):
+    for scene in scenes:
         cfg = base_config(scene)
         ref = reference.load_or_compute(cfg, end_h=end[scene], verbose=not args.json)
         refs[scene] = (Simulation(cfg), ref)
@@ -326,6 +319,8 @@ def main(argv=None):
     warm_up()
     results = []
     for setting in settings(args.quick):
+        if setting.scene not in scenes:
+            continue
         end_h = end[setting.scene]
         if args.quick and setting.preset:
             continue
@@ -337,10 +332,10 @@ def main(argv=None):
                   f"{r['curl_deg']:6.2f} deg  residual {r['residual_n']:.1e} N  "
                   f"rest {r['converged']}/{r['long_steps']}  pen {r['penetrations_end']}",
                   flush=True)
-    costs = scene_costs(args.quick)
+    costs = scene_costs(args.quick) if 'flower' in scenes else []
     meta = {'quick': args.quick, 'date': time.strftime('%Y-%m-%d'),
             'cpu': _cpu_name(), 'reference': meta_ref,
-            'end_h': '1.5 h (pillar) and 0.5 h (flower)' if args.quick else '5 h',
+            'end_h': ' and '.join(f"{end[s] or 5.0:g} h ({s})" for s in scenes),
             'total_s': time.perf_counter() - start}
     if not args.no_write:
         with open(TABLE_PATH, 'w', encoding='utf-8') as f:

@@ -1,5 +1,6 @@
 """params/*.yaml: ROS 2 form, declared keys only, floats with a decimal point, and a real
-``--params-file`` load by the node (subprocess, its own domain)."""
+``--params-file`` load by the node (subprocess, its own domain) under every node name the
+file has a section for (a garden names its flowers' nodes)."""
 import glob
 import os
 import subprocess
@@ -9,6 +10,7 @@ import time
 import pytest
 import yaml
 
+from asagao_ros import run_all
 from asagao_ros.core import parameters as table
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -16,22 +18,37 @@ PARAMS_FILES = sorted(glob.glob(os.path.join(REPO, 'params', '*.yaml')))
 START_TIMEOUT_S = 60.0
 
 
-def load(path):
+def sections(path):
+    """{section: parameters} of a ROS 2 parameter file, checking its form."""
     with open(path, encoding='utf-8') as f:
         data = yaml.safe_load(f)
-    assert list(data) == ['/**'], f'{path}: one "/**" section expected'
-    assert list(data['/**']) == ['ros__parameters']
-    return data['/**']['ros__parameters']
+    assert '/**' in data, f'{path}: a "/**" section expected'
+    for key, section in data.items():
+        assert list(section) == ['ros__parameters'], f'{path}: {key}'
+    return {key: section['ros__parameters'] for key, section in data.items()}
+
+
+def load(path, node=None):
+    """What the node ``node`` (fully qualified; None: any other name) gets from the file:
+    the "/**" values, overridden by its own section's, as rcl merges them."""
+    found = sections(path)
+    values = dict(found['/**'])
+    for key, section in found.items():
+        if node is not None and '/' + key.strip('/') == node:
+            values.update(section)
+    return values
 
 
 def test_both_scenes_have_a_file():
     names = {os.path.basename(p) for p in PARAMS_FILES}
-    assert {'flower.yaml', 'pillar.yaml'} <= names
+    assert {'flower.yaml', 'pillar.yaml', 'garden.yaml'} <= names
 
 
-@pytest.mark.parametrize('path', PARAMS_FILES, ids=os.path.basename)
-def test_every_key_is_declared_and_well_typed(path):
-    values = load(path)
+@pytest.mark.parametrize('path, node', [(p, n) for p in PARAMS_FILES
+                                         for n in run_all.node_names(p)],
+                         ids=lambda v: os.path.basename(v) if v.endswith('.yaml') else v)
+def test_every_key_is_declared_and_well_typed(path, node):
+    values = load(path, node)
     unknown = sorted(set(values) - set(table.PARAMETERS_BY_NAME)
                      - set(table.ROS_BUILTIN_PARAMETERS))
     assert not unknown, f'{os.path.basename(path)}: not parameters of asagao_sim: {unknown}'
@@ -79,22 +96,26 @@ def client(ros_env):
         rclpy.try_shutdown(context=context)
 
 
-@pytest.mark.parametrize('path', PARAMS_FILES, ids=os.path.basename)
-def test_the_node_loads_it(path, ros_env, client, tmp_path):
-    """--params-file: the node starts, holds every value, and warns about no key."""
+@pytest.mark.parametrize('path, name', [(p, n) for p in PARAMS_FILES
+                                         for n in run_all.node_names(p)],
+                         ids=lambda v: os.path.basename(v) if v.endswith('.yaml') else v)
+def test_the_node_loads_it(path, name, ros_env, client, tmp_path):
+    """--params-file: the node starts under that name (as run_all starts it), holds every
+    value meant for it, and warns about no key."""
     from rclpy.parameter import parameter_value_to_python
     from rclpy.parameter_client import AsyncParameterClient
     node, executor = client
-    values = load(path)
+    values = load(path, name)
     env = dict(ros_env)
     env['PYTHONPATH'] = REPO + os.pathsep + env.get('PYTHONPATH', '')
-    # A start-up-only name so the load is visible, and paused so the node stays idle.
+    # Paused so the node stays idle.
     cmd = [sys.executable, '-m', 'asagao_ros.simulator_node', '--ros-args',
-           '--params-file', path, '-p', 'start_paused:=true']
+           '-r', f'__node:={name.rsplit("/", 1)[1]}', '--params-file', path,
+           '-p', 'start_paused:=true']
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        params = AsyncParameterClient(node, 'asagao')
+        params = AsyncParameterClient(node, name)
         deadline = time.monotonic() + START_TIMEOUT_S
         while not params.services_are_ready():
             assert proc.poll() is None, proc.communicate()[1]

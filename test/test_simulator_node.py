@@ -530,3 +530,38 @@ def test_run_all_ends_by_itself_when_the_fade_finishes(ros_env, tmp_path):
         assert counts['/asagao/flower'] >= 5, counts
     finally:
         kill(proc)
+
+
+def test_run_all_plays_a_garden_one_node_per_flower(ros_env, tmp_path):
+    """params/garden.yaml names three nodes: run_all starts one simulator each, every
+    flower on its own topic at its own base position in the one frame, all recorded, and
+    the run ends when every fade is finished."""
+    import yaml
+    from mcap.reader import make_reader
+    output = tmp_path / 'garden.mcap'
+    with open(os.path.join(REPO, 'params', 'garden.yaml'), encoding='utf-8') as f:
+        garden = yaml.safe_load(f)
+    expected = {f'/{name.strip("/")}/flower': section['ros__parameters']
+                for name, section in garden.items() if name != '/**'}
+    assert len(expected) == 3
+    proc = start(ros_env, 'asagao_ros.run_all',
+                 args=('--params-file', 'params/garden.yaml', '--output', str(output),
+                       '--param', 'plant_hours_per_second:=0.5', '--param', 'end_time_h:=0.5'))
+    try:
+        out, err = proc.communicate(timeout=150.0)
+        assert proc.returncode == 0, err
+        assert 'the fade is finished' in out + err, out + err
+        last = {}
+        with open(output, 'rb') as f:
+            for _, channel, message in make_reader(f).iter_messages(topics=list(expected)):
+                last[channel.topic] = deserialize_message(message.data, Marker)
+        assert set(last) == set(expected)
+        for topic, values in expected.items():
+            marker = last[topic]
+            assert marker.header.frame_id == 'garden'
+            position = (marker.pose.position.x, marker.pose.position.y,
+                        marker.pose.position.z)
+            assert position == pytest.approx(tuple(values['position_m']))
+            assert len(marker.points) == 3 * 2500
+    finally:
+        kill(proc)
