@@ -20,7 +20,7 @@ VENV_FLAGS :=
 endif
 STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py | sha1sum | cut -c1-12)
 
-.PHONY: venv test run bench clean
+.PHONY: venv test run bench bench-peers tradeoff clean
 
 venv: $(STAMP)
 
@@ -46,6 +46,16 @@ bench: venv
 	$(PY) bench/marker_wire.py
 	$(PY) bench/startup.py
 	$(PY) bench/render.py
+	$(PY) bench/tradeoff.py
+
+# The speed/accuracy table and plot of the README (msg_docs/tradeoff.md, img/tradeoff.png).
+tradeoff: venv
+	$(PY) bench/tradeoff.py
+
+# The core's short step against NumPy and Warp (a bench-only extra, pinned).
+bench-peers: venv
+	$(PY) -m pip install -q --disable-pip-version-check -r .ci/requirements-bench.txt
+	$(PY) bench/peers.py
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache
