@@ -44,8 +44,8 @@ REPO = os.path.join(HERE, '..')
 TABLE_PATH = os.path.join(REPO, 'msg_docs', 'tradeoff.md')
 PLOT_PATH = os.path.join(REPO, 'msg_docs', 'img', 'tradeoff.png')
 PRESETS = ('paper', 'accurate', 'fast', 'live')
-# Settings slower than this are timed once.
-REPEAT_BELOW_S = 20.0
+# Settings slower than this are timed once (the full sweep stays under 10 minutes).
+REPEAT_BELOW_S = 5.0
 
 
 @dataclass
@@ -82,8 +82,9 @@ def settings(quick):
             Setting(s, 'delta_x 1e-7 m', 'delta_x', dict(delta_x_m=1e-7, max_short_steps=40000)),
             qs(s, 'quasi-static 1e-4 N', 1e-4, 1000),
             qs(s, 'quasi-static 1e-6 N', 1e-6, 3000),
-            qs(s, 'quasi-static 1e-8 N', 1e-8, 8000),
         ]
+        if scene == 'pillar' or quick:
+            rows.append(qs(s, 'quasi-static 1e-8 N', 1e-8, 8000))
         if quick:
             continue
         rows += [
@@ -92,11 +93,13 @@ def settings(quick):
             Setting(s, 'collision none', 'collision', dict(collision_scope='none')),
             Setting(s, 'collision tips_first', 'collision', dict(collision_scope='tips_first')),
             Setting(s, 'axis window (paper)', 'axis_window', dict(axis_window=True)),
-            Setting(s, 'lower half free', 'fix_lower_half', dict(fix_lower_half=False)),
             Setting(s, 'D 10', 'resolution', dict(sections=10)),
         ]
         if scene == 'pillar':
-            rows += [Setting(s, 'delta_x 1e-8 m', 'delta_x',
+            # The flower's free lower half is its tube: measured on the pillar only, so
+            # the sweep stays under 10 minutes.
+            rows += [Setting(s, 'lower half free', 'fix_lower_half', dict(fix_lower_half=False)),
+                     Setting(s, 'delta_x 1e-8 m', 'delta_x',
                              dict(delta_x_m=1e-8, max_short_steps=200000)),
                      Setting(s, 'D 40', 'resolution', dict(sections=40))]
     for name in PRESETS:
@@ -127,26 +130,29 @@ def fade(setting, end_h):
     cfg = base_config(setting.scene).replace(**setting.overrides)
     sim = Simulation(cfg)
     states = []
-    wall = 0.0
+    walls = []
     steps = 0
     converged = 0
     for h in reference.plant_hours(cfg, end_h):
         start = time.perf_counter()
         rep = sim.long_step(h - sim.plant_time_h)
-        wall += time.perf_counter() - start
+        walls.append(time.perf_counter() - start)
         steps += rep.short_steps
         converged += rep.settled
         states.append(sim.positions.copy())
-    return wall, sim, states, steps, converged
+    return sum(walls), sim, states, steps, converged, max(walls)
 
 
 def measure(setting, end_h, repeats, refs):
     """Time (median of repeats) and error of one setting."""
-    wall, sim, states, steps, converged = fade(setting, end_h)
+    wall, sim, states, steps, converged, worst_step = fade(setting, end_h)
     walls = [wall]
+    worst_steps = [worst_step]
     if wall < REPEAT_BELOW_S:
         for _ in range(repeats - 1):
-            walls.append(fade(setting, end_h)[0])
+            again = fade(setting, end_h)
+            walls.append(again[0])
+            worst_steps.append(again[5])
     ref_sim, ref = refs[setting.scene]
     nodes = reference.comparable_nodes(sim.topology, ref_sim.topology)
     errors = []
@@ -162,6 +168,7 @@ def measure(setting, end_h, repeats, refs):
         'scene': setting.scene, 'label': setting.label, 'knob': setting.knob,
         'preset': setting.preset, 'solver': setting.solver,
         'wall_s': statistics.median(walls), 'walls_s': walls, 'steps': steps,
+        'worst_step_s': statistics.median(worst_steps),
         'long_steps': len(states), 'converged': converged,
         'penetrations_end': penetrations, **worst,
         'per_step': errors,
@@ -227,7 +234,10 @@ def markdown(results, costs, meta):
         'long step, or to the cap where the contacts chatter; `bench/reference.py`), the '
         'worst over the long steps of the RMS and the largest node distance, the tip curl '
         'difference and the largest residual force (springs, gravity, resting contacts). '
-        'Time: the stepping only, median of repeats. `steps`: short steps (dynamics) or '
+        f'Time: the stepping only, the median of {meta["repeats"]} runs for rows under '
+        f'{REPEAT_BELOW_S:g} s, one run above (the sweep must finish in 10 minutes); '
+        '`worst long step`: the slowest long step (the live node has 60 frames x 25 ms = '
+        '1.5 s of stepping per 0.5 h long step at its defaults). `steps`: short steps (dynamics) or '
         'L-BFGS iterations (quasi-static); `rest`: long steps that settled (dynamics, by '
         'delta_x) or reached the residual (quasi-static); `pen`: nodes inside the petal at '
         'the end.',
@@ -238,15 +248,16 @@ def markdown(results, costs, meta):
         lines += [f'## {scene}', '',
                   f"Reference: {ref['short_steps']} short steps in all; its residual per long "
                   f"step {', '.join(_fmt(r) for r in ref['residual_n'])} N.", '',
-                  '| setting | solver | wall s | steps | rest | RMS mm | max mm | curl deg '
-                  '| residual N | pen |',
-                  '|---|---|---:|---:|---:|---:|---:|---:|---:|---:|']
+                  '| setting | solver | wall s | worst long step s | steps | rest | RMS mm '
+                  '| max mm | curl deg | residual N | pen |',
+                  '|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|']
         for r in results:
             if r['scene'] != scene:
                 continue
             label = f"**{r['label']}**" if r['preset'] else r['label']
             lines.append(
-                f"| {label} | {r['solver']} | {_fmt(r['wall_s'])} | {r['steps']} | "
+                f"| {label} | {r['solver']} | {_fmt(r['wall_s'])} | "
+                f"{_fmt(r['worst_step_s'])} | {r['steps']} | "
                 f"{r['converged']}/{r['long_steps']} | {_fmt(r['rms_mm'])} | "
                 f"{_fmt(r['max_mm'])} | {_fmt(r['curl_deg'])} | {r['residual_n']:.1e} | "
                 f"{r['penetrations_end']} |")
@@ -318,13 +329,21 @@ def main(argv=None):
                            'residual_n': [float(r) for r in ref['residual_n']]}
     warm_up()
     results = []
+    measured = {}
     for setting in settings(args.quick):
         if setting.scene not in scenes:
             continue
         end_h = end[setting.scene]
         if args.quick and setting.preset:
             continue
-        r = measure(setting, end_h, args.repeats, refs)
+        # A preset equal to a row of the sweep is that row: measured once.
+        key = repr(base_config(setting.scene).replace(**setting.overrides))
+        if key in measured:
+            r = dict(measured[key], label=setting.label, knob=setting.knob,
+                     preset=setting.preset)
+        else:
+            r = measure(setting, end_h, args.repeats, refs)
+            measured[key] = r
         results.append(r)
         if not args.json:
             print(f"{r['scene']:6s} {r['label']:28s} {r['wall_s']:8.3f} s  RMS "
@@ -333,7 +352,7 @@ def main(argv=None):
                   f"rest {r['converged']}/{r['long_steps']}  pen {r['penetrations_end']}",
                   flush=True)
     costs = scene_costs(args.quick) if 'flower' in scenes else []
-    meta = {'quick': args.quick, 'date': time.strftime('%Y-%m-%d'),
+    meta = {'quick': args.quick, 'date': time.strftime('%Y-%m-%d'), 'repeats': args.repeats,
             'cpu': _cpu_name(), 'reference': meta_ref,
             'end_h': ' and '.join(f"{end[s] or 5.0:g} h ({s})" for s in scenes),
             'total_s': time.perf_counter() - start}
