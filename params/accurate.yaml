@@ -1,4 +1,5 @@
-# PRESET accurate
+# PRESET accurate: the paper's dynamics with a ten times tighter stopping rule.
+# MEASURED
 /**:
   ros__parameters:
     # Scene and resolution (read-only: set here, before the node starts)
@@ -44,3 +45,7 @@
     end_time_h: 5.0
     max_short_steps_per_frame: 2000
     frame_budget_s: 0.025
+    # Speed knobs of this preset
+    solver: 'dynamics'
+    collision_scope: 'all'
+    fix_lower_half: true

@@ -1,4 +1,6 @@
-# PRESET fast
+# PRESET fast: a looser stopping rule and a larger short step (0.5 ms, below the 0.547 ms
+# bound; a gamma change that lowers the bound below it is refused with the reason).
+# MEASURED
 /**:
   ros__parameters:
     # Scene and resolution (read-only: set here, before the node starts)
@@ -44,3 +46,7 @@
     end_time_h: 5.0
     max_short_steps_per_frame: 2000
     frame_budget_s: 0.025
+    # Speed knobs of this preset
+    solver: 'dynamics'
+    collision_scope: 'all'
+    fix_lower_half: true

@@ -1,4 +1,7 @@
-# PRESET live
+# PRESET live: what keeps the live node with plant time (every long step's stepping within
+# the 1.5 s of frame budget that 0.5 h of plant time gets at 10 Hz, 25 ms a frame) and still
+# takes any gamma change the ranges allow: a looser stopping rule, the default 0.4 ms step.
+# MEASURED
 /**:
   ros__parameters:
     # Scene and resolution (read-only: set here, before the node starts)
@@ -33,7 +36,7 @@
     # Dynamics and numerics (paper Table 3; tau_s below the paper's 1 ms, which is unstable in SI units)
     gravity_mps2: 9.8
     alpha: 20.0
-    tau_s: 0.0005
+    tau_s: 0.0004
     delta_x_m: 1.0e-05
     long_step_h: 0.5
     max_short_steps: 200000
@@ -44,3 +47,7 @@
     end_time_h: 5.0
     max_short_steps_per_frame: 2000
     frame_budget_s: 0.025
+    # Speed knobs of this preset
+    solver: 'dynamics'
+    collision_scope: 'all'
+    fix_lower_half: true

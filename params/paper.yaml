@@ -1,4 +1,7 @@
-# PRESET paper
+# PRESET paper: the paper's model and cost cuts (2.5): tips tested first, the axis window,
+# the lower half fixed. Deviation: tau_s 0.4 ms instead of the paper's 1 ms, which is above
+# the exponential integrator's stability bound for these springs in SI units (0.547 ms).
+# MEASURED
 /**:
   ros__parameters:
     # Scene and resolution (read-only: set here, before the node starts)
@@ -45,6 +48,7 @@
     max_short_steps_per_frame: 2000
     frame_budget_s: 0.025
     # Speed knobs of this preset
+    solver: 'dynamics'
     collision_scope: 'tips_first'
     axis_window: true
     fix_lower_half: true
