@@ -47,6 +47,7 @@ bench: venv
 	$(PY) bench/startup.py
 	$(PY) bench/render.py
 	$(PY) bench/tradeoff.py
+	$(PY) bench/live.py
 
 # The speed/accuracy table and plot of the README (msg_docs/tradeoff.md, img/tradeoff.png).
 tradeoff: venv
