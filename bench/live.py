@@ -36,6 +36,10 @@ PRESETS = ('flower', 'live', 'fast', 'accurate', 'paper')
 
 def run_preset(executor, frames, env, preset, timeout_s):
     """Frames of one whole fade of ``params/<preset>.yaml``, as dicts of diagnostics."""
+    # Frames of the previous node can still be queued: drain them first.
+    drain_until = time.monotonic() + 1.0
+    while time.monotonic() < drain_until:
+        executor.spin_once(timeout_sec=0.05)
     frames.clear()
     path = os.path.join(REPO, 'params', f'{preset}.yaml')
     cmd = [sys.executable, '-m', 'asagao_ros.simulator_node', '--ros-args',
