@@ -201,15 +201,11 @@ def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axi
     return pn[:count].copy(), pt[:count].copy()
 
 
-@njit(cache=True)
-def _crossing(x_start, x, i, tri, hit):
-    """Does node i's step x_start[i] -> x[i] cross triangle ``tri``?
-
-    On a hit, writes (s, nx, ny, nz, d_end, side) into ``hit``: s in [0, 1] along the
-    step, the unit normal, the end point's signed distance and the start side (+1/-1).
-    """
-    a, b, c = tri[0], tri[1], tri[2]
-    # Normal and plane at the start and at the end of the step.
+@njit(cache=True, inline='always')
+def face_frame(x, a, b, c):
+    """Edges and unit normal of the triangle (a, b, c) at positions ``x`` [m]:
+    (e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, ok) with e1 = b - a, e2 = c - a and the
+    normal e1 x e2 / |e1 x e2|; ok is False (normal 0) for a degenerate face."""
     e1x = x[b, 0] - x[a, 0]
     e1y = x[b, 1] - x[a, 1]
     e1z = x[b, 2] - x[a, 2]
@@ -221,10 +217,51 @@ def _crossing(x_start, x, i, tri, hit):
     nz = e1x * e2y - e1y * e2x
     nn = math.sqrt(nx * nx + ny * ny + nz * nz)
     if nn == 0.0:
+        return e1x, e1y, e1z, e2x, e2y, e2z, 0.0, 0.0, 0.0, False
+    return e1x, e1y, e1z, e2x, e2y, e2z, nx / nn, ny / nn, nz / nn, True
+
+
+@njit(cache=True, inline='always')
+def barycentric(e1x, e1y, e1z, e2x, e2y, e2z, px, py, pz):
+    """(ok, u, w): the point a + p of the face's plane as a + u e1 + w e2 (u, w the
+    weights of corners b and c); ok is False for a degenerate face."""
+    d00 = e1x * e1x + e1y * e1y + e1z * e1z
+    d01 = e1x * e2x + e1y * e2y + e1z * e2z
+    d11 = e2x * e2x + e2y * e2y + e2z * e2z
+    d20 = px * e1x + py * e1y + pz * e1z
+    d21 = px * e2x + py * e2y + pz * e2z
+    det = d00 * d11 - d01 * d01
+    if det <= 0.0:
+        return False, 0.0, 0.0
+    return True, (d11 * d20 - d01 * d21) / det, (d00 * d21 - d01 * d20) / det
+
+
+@njit(cache=True, inline='always')
+def plane_foot(x, i, a, b, c):
+    """Node i against the plane of triangle (a, b, c): (ok, d, nx, ny, nz, e1x, e1y, e1z,
+    e2x, e2y, e2z, fx, fy, fz) with d [m] the signed distance along the unit normal and
+    f the node's foot point relative to corner a; ok is False for a degenerate face."""
+    e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, ok = face_frame(x, a, b, c)
+    px = x[i, 0] - x[a, 0]
+    py = x[i, 1] - x[a, 1]
+    pz = x[i, 2] - x[a, 2]
+    d = px * nx + py * ny + pz * nz
+    return (ok, d, nx, ny, nz, e1x, e1y, e1z, e2x, e2y, e2z,
+            px - d * nx, py - d * ny, pz - d * nz)
+
+
+@njit(cache=True)
+def _crossing(x_start, x, i, tri, hit):
+    """Does node i's step x_start[i] -> x[i] cross triangle ``tri``?
+
+    On a hit, writes (s, nx, ny, nz, d_end, side) into ``hit``: s in [0, 1] along the
+    step, the unit normal, the end point's signed distance and the start side (+1/-1).
+    """
+    a, b, c = tri[0], tri[1], tri[2]
+    # Normal and plane at the start and at the end of the step.
+    e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, ok = face_frame(x, a, b, c)
+    if not ok:
         return False
-    nx /= nn
-    ny /= nn
-    nz /= nn
     f1x = x_start[b, 0] - x_start[a, 0]
     f1y = x_start[b, 1] - x_start[a, 1]
     f1z = x_start[b, 2] - x_start[a, 2]
@@ -253,16 +290,9 @@ def _crossing(x_start, x, i, tri, hit):
     py = x_start[i, 1] + s * (x[i, 1] - x_start[i, 1]) - x[a, 1]
     pz = x_start[i, 2] + s * (x[i, 2] - x_start[i, 2]) - x[a, 2]
     # Barycentric test of the crossing point on the face.
-    d00 = e1x * e1x + e1y * e1y + e1z * e1z
-    d01 = e1x * e2x + e1y * e2y + e1z * e2z
-    d11 = e2x * e2x + e2y * e2y + e2z * e2z
-    d20 = px * e1x + py * e1y + pz * e1z
-    d21 = px * e2x + py * e2y + pz * e2z
-    det = d00 * d11 - d01 * d01
-    if det <= 0.0:
+    ok, u, w = barycentric(e1x, e1y, e1z, e2x, e2y, e2z, px, py, pz)
+    if not ok:
         return False
-    u = (d11 * d20 - d01 * d21) / det
-    w = (d00 * d21 - d01 * d20) / det
     tol = -1e-9
     if u < tol or w < tol or u + w > 1.0 - tol:
         return False
@@ -352,42 +382,14 @@ def contact_forces(x, force, pair_node, pair_tri, triangles, thickness, stiffnes
         i = pair_node[p]
         tri = triangles[pair_tri[p]]
         a, b, c = tri[0], tri[1], tri[2]
-        e1x = x[b, 0] - x[a, 0]
-        e1y = x[b, 1] - x[a, 1]
-        e1z = x[b, 2] - x[a, 2]
-        e2x = x[c, 0] - x[a, 0]
-        e2y = x[c, 1] - x[a, 1]
-        e2z = x[c, 2] - x[a, 2]
-        nx = e1y * e2z - e1z * e2y
-        ny = e1z * e2x - e1x * e2z
-        nz = e1x * e2y - e1y * e2x
-        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if nn == 0.0:
+        ok, d, nx, ny, nz, e1x, e1y, e1z, e2x, e2y, e2z, fx, fy, fz = plane_foot(x, i, a, b, c)
+        if not ok:
             continue
-        nx /= nn
-        ny /= nn
-        nz /= nn
-        px = x[i, 0] - x[a, 0]
-        py = x[i, 1] - x[a, 1]
-        pz = x[i, 2] - x[a, 2]
-        d = px * nx + py * ny + pz * nz
         overlap = thickness - abs(d)
         if overlap <= 0.0:
             continue
-        fx = px - d * nx
-        fy = py - d * ny
-        fz = pz - d * nz
-        d00 = e1x * e1x + e1y * e1y + e1z * e1z
-        d01 = e1x * e2x + e1y * e2y + e1z * e2z
-        d11 = e2x * e2x + e2y * e2y + e2z * e2z
-        d20 = fx * e1x + fy * e1y + fz * e1z
-        d21 = fx * e2x + fy * e2y + fz * e2z
-        det = d00 * d11 - d01 * d01
-        if det <= 0.0:
-            continue
-        u = (d11 * d20 - d01 * d21) / det
-        w = (d00 * d21 - d01 * d20) / det
-        if u < 0.0 or w < 0.0 or u + w > 1.0:
+        ok, u, w = barycentric(e1x, e1y, e1z, e2x, e2y, e2z, fx, fy, fz)
+        if not ok or u < 0.0 or w < 0.0 or u + w > 1.0:
             continue
         side = 1.0 if d >= 0.0 else -1.0
         mag = stiffness * overlap * side

@@ -51,8 +51,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .collision import (build_candidate_pairs, contact_forces, count_crossings,
-                        resolve_contacts)
+from .collision import (barycentric, build_candidate_pairs, contact_forces, count_crossings,
+                        plane_foot, resolve_contacts)
 from .kernels import spring_forces
 from .penetration import _KUHN
 from .relaxation import SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST
@@ -159,40 +159,12 @@ def _contact_overlaps(x, pair_node, pair_tri, triangles, thickness, overlap, ins
         a = triangles[pair_tri[p], 0]
         b = triangles[pair_tri[p], 1]
         c = triangles[pair_tri[p], 2]
-        e1x = x[b, 0] - x[a, 0]
-        e1y = x[b, 1] - x[a, 1]
-        e1z = x[b, 2] - x[a, 2]
-        e2x = x[c, 0] - x[a, 0]
-        e2y = x[c, 1] - x[a, 1]
-        e2z = x[c, 2] - x[a, 2]
-        nx = e1y * e2z - e1z * e2y
-        ny = e1z * e2x - e1x * e2z
-        nz = e1x * e2y - e1y * e2x
-        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if nn == 0.0:
+        ok, d, nx, ny, nz, e1x, e1y, e1z, e2x, e2y, e2z, fx, fy, fz = plane_foot(x, i, a, b, c)
+        if not ok:
             continue
-        nx /= nn
-        ny /= nn
-        nz /= nn
-        px = x[i, 0] - x[a, 0]
-        py = x[i, 1] - x[a, 1]
-        pz = x[i, 2] - x[a, 2]
-        d = px * nx + py * ny + pz * nz
         overlap[p] = max(0.0, thickness - abs(d))
-        fx = px - d * nx
-        fy = py - d * ny
-        fz = pz - d * nz
-        d00 = e1x * e1x + e1y * e1y + e1z * e1z
-        d01 = e1x * e2x + e1y * e2y + e1z * e2z
-        d11 = e2x * e2x + e2y * e2y + e2z * e2z
-        d20 = fx * e1x + fy * e1y + fz * e1z
-        d21 = fx * e2x + fy * e2y + fz * e2z
-        det = d00 * d11 - d01 * d01
-        if det <= 0.0:
-            continue
-        u = (d11 * d20 - d01 * d21) / det
-        w = (d00 * d21 - d01 * d20) / det
-        if u < 0.0 or w < 0.0 or u + w > 1.0:
+        ok, u, w = barycentric(e1x, e1y, e1z, e2x, e2y, e2z, fx, fy, fz)
+        if not ok or u < 0.0 or w < 0.0 or u + w > 1.0:
             continue
         inside[p] = 1
         if overlap[p] > 0.0:
