@@ -1,0 +1,51 @@
+# One pillar (rib) as in the paper's Fig. 9 (gamma_o 0.05, gamma_i 0.7), each long step solved
+# for rest by the quasi-static solver (L-BFGS) to 1e-6 N, at most 3,000 iterations.
+# Measured (bench/tradeoff.py, 5 h): 0.37 s against the dynamics' 6.6 s, 2.1 mm RMS / 6.3 mm
+# max from the reference against their 11.5 / 28.9 mm; 7 of 10 long steps reach 1e-6 N (the
+# others stop at the cap where the coil's contacts chatter), 1 node ends inside the petal.
+/**:
+  ros__parameters:
+    # Scene and resolution (read-only: set here, before the node starts)
+    scene: 'pillar'
+    sections: 20
+    # Geometry and mass (paper Table 1-2; read-only)
+    pillar_height_m: 0.06
+    base_radius_m: 0.005
+    width_base_m: 0.004
+    width_tip_m: 0.002
+    thickness_base_m: 0.003
+    thickness_tip_m: 0.002
+    node_mass_kg: 5.0e-06
+    # Spring constants [N/m] (paper Table 2; read-only)
+    k_pillar_along: 500.0
+    k_pillar_across: 300.0
+    k_pillar_diagonal: 200.0
+    k_membrane_along: 3.0
+    k_membrane_across: 3.0
+    k_membrane_diagonal: 3.0
+    # Bloom shape (not in the paper; read-only)
+    bloom_outer_contraction: 0.12
+    bloom_profile_exponent: 1.0
+    # Wilting: gammas change while running, the schedule on ~/reset
+    gamma_inner: 0.7
+    gamma_outer: 0.05
+    fade_duration_h: 5.0
+    decay_rate_a: -5.0
+    between_weight: 0.5
+    # Dynamics and numerics (paper Table 3; tau_s below the paper's 1 ms, which is unstable in SI units)
+    gravity_mps2: 9.8
+    alpha: 20.0
+    tau_s: 0.0004
+    delta_x_m: 1.0e-06
+    long_step_h: 0.5
+    max_short_steps: 3000
+    # Node: frame, publishing and the time mapping (5 h of plant time in 60 s)
+    frame_id: 'asagao'
+    publish_rate_hz: 10.0
+    plant_hours_per_second: 0.08333333333333333
+    end_time_h: 5.0
+    max_short_steps_per_frame: 2000
+    frame_budget_s: 0.025
+    # Speed knobs of this preset
+    solver: 'quasistatic'
+    residual_tolerance_n: 1.0e-06
