@@ -1,5 +1,7 @@
 # PRESET accurate: the paper's dynamics with a ten times tighter stopping rule.
-# MEASURED
+# Measured (bench/tradeoff.py, whole flower, 5 h): 442 s, 2.1 mm RMS / 7.8 mm max from the
+# reference (the defaults: 10.7 s, 6.7 mm); only 1 of 10 long steps settles within
+# 40,000 short steps, and 8 nodes end inside the petal (chattering contacts).
 /**:
   ros__parameters:
     # Scene and resolution (read-only: set here, before the node starts)
