@@ -46,6 +46,7 @@ bench: venv
 	$(PY) bench/marker_wire.py
 	$(PY) bench/startup.py
 	$(PY) bench/render.py
+	$(PY) bench/solver_ratio.py --scene pillar
 	$(PY) bench/tradeoff.py
 	$(PY) bench/live.py
 
