@@ -235,7 +235,7 @@ def markdown(results, costs, meta):
         'worst over the long steps of the RMS and the largest node distance, the tip curl '
         'difference and the largest residual force (springs, gravity, resting contacts). '
         f'Time: the stepping only, the median of {meta["repeats"]} runs for rows under '
-        f'{REPEAT_BELOW_S:g} s, one run above (to bound the sweep's time); '
+        f'{REPEAT_BELOW_S:g} s, one run above (to bound the sweep time); '
         '`worst long step`: the slowest long step (the live node has 60 frames x 25 ms = '
         '1.5 s of stepping per 0.5 h long step at its defaults). `steps`: short steps (dynamics) or '
         'L-BFGS iterations (quasi-static); `rest`: long steps that settled (dynamics, by '
