@@ -377,22 +377,20 @@ class Simulation:
         dt = cfg.long_step_h if hours is None else float(hours)
         if dt < 0:
             raise ValueError(f'a long step cannot go back in time (hours = {dt})')
-        previous = self.spring_rest.copy()
         self.plant_time_h += dt
         self._update_rest_lengths()
         if cfg.solver == 'quasistatic':
-            return self.solve_rest(previous, max_iterations=max_short_steps)
+            return self.solve_rest(max_iterations=max_short_steps)
         return self.relax(max_short_steps=max_short_steps)
 
-    def solve_rest(self, start_rest=None, *, max_iterations=None):
+    def solve_rest(self, *, max_iterations=None):
         """Solve the rest state at the current rest lengths (quasi-static long step),
-        warm-started from the current positions; ``start_rest`` the rest lengths they
-        rest at (default the current ones)."""
+        warm-started from the current positions, in one step (the contraction is not
+        split into substeps, so the previous rest lengths are not needed)."""
         cfg = self.config
         cap = cfg.max_short_steps if max_iterations is None else int(max_iterations)
         report = quasistatic.solve_equilibrium(
-            self, residual_n=cfg.residual_tolerance_n, max_iterations=cap,
-            start_rest=self.spring_rest if start_rest is None else start_rest)
+            self, residual_n=cfg.residual_tolerance_n, max_iterations=cap)
         return LongStepReport(
             hours=self.plant_time_h, short_steps=report.iterations, settled=report.converged,
             hit_cap=not report.converged and report.iterations >= cap,
