@@ -3,10 +3,14 @@
     python bench/fade.py --scene flower [--gamma-inner 0.7] [--gamma-outer 0.05] [--json]
 
 Prints, per long step: short steps, wall time, penetrations (nodes inside the petal
-material of a part they are not attached to; must be 0), tip radius and height, tip curl
-and the flower's overall radius. The first entry is the bloomed state. ``--json`` prints
-only the JSON document. The ratio to the paper's processing time (Table 5: 7 h 20 min for
-the whole flower, Table 4 for one pillar) is printed too. No ROS involved.
+material of a part they are not attached to; must be 0), self-intersections (pairs of a
+surface edge and a surface triangle sharing no node where the edge passes through the
+triangle; must be 0), inverted cells (cells with a tetrahedron turned inside out against
+the bloom; must be 0), tip radius and height, tip curl and the flower's overall radius.
+The two new counts come from the independent audit (:mod:`asagao_ros.core.audit`), not
+from the solver. The first entry is the bloomed state. ``--json`` prints only the JSON
+document. The ratio to the paper's processing time (Table 5: 7 h 20 min for the whole
+flower, Table 4 for one pillar) is printed too. No ROS involved.
 """
 import argparse
 import json
@@ -17,6 +21,8 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
 from asagao_ros.core import SimConfig, Simulation  # noqa: E402
+from asagao_ros.core.audit import (cell_tet_signs, inverted_cells,  # noqa: E402
+                                   self_intersections)
 
 # Paper's processing time for the whole fade [s]: Table 5 (flower, gamma_i 0.7) and
 # Table 4 (pillar, gamma_i 0.7: 0 + 0 + 2 + 5 + 7 min).
@@ -33,15 +39,24 @@ def run(scene, *, gamma_inner=None, gamma_outer=None, end_hours=None, overrides=
     cfg = SimConfig(scene=scene, **changes)
     sim = Simulation(cfg)
     end = cfg.fade_duration_h if end_hours is None else end_hours
-    steps = [dict(hours=0.0, short_steps=0, wall_s=0.0, settled=True,
-                  penetrations=sim.penetrations(), **sim.tip_metrics())]
+    # The bloom's tetrahedron orientations are what "not inverted" means later.
+    signs = cell_tet_signs(sim.bloom_positions, sim.topology.cells)
+
+    def audit():
+        return dict(penetrations=sim.penetrations(),
+                    self_intersections=self_intersections(sim.positions,
+                                                          sim.topology.triangles)[0],
+                    inverted_cells=inverted_cells(sim.positions, sim.topology.cells, signs))
+
+    steps = [dict(hours=0.0, short_steps=0, wall_s=0.0, settled=True, **audit(),
+                  **sim.tip_metrics())]
     total = 0.0
     while sim.plant_time_h < end - 1e-9:
         report = sim.long_step()
         total += report.wall_s
         steps.append(dict(hours=report.hours, short_steps=report.short_steps,
-                          wall_s=report.wall_s, settled=report.settled,
-                          penetrations=sim.penetrations(), **sim.tip_metrics()))
+                          wall_s=report.wall_s, settled=report.settled, **audit(),
+                          **sim.tip_metrics()))
     t = sim.topology
     return {'scene': scene, 'nodes': t.node_count, 'springs': t.spring_count,
             'triangles': t.triangle_count, 'total_wall_s': total,
@@ -72,14 +87,16 @@ def main(argv=None):
         return
     print(f"scene {result['scene']}: {result['nodes']} nodes, {result['springs']} springs, "
           f"{result['triangles']} triangles")
-    print(f"{'hours':>6} {'short':>7} {'wall_s':>8} {'pen':>4} {'tip_r_mm':>9} {'tip_z_mm':>9} "
-          f"{'curl_deg':>9} {'R_mm':>7}")
+    print(f"{'hours':>6} {'short':>7} {'wall_s':>8} {'pen':>4} {'self_x':>6} {'inv':>4} "
+          f"{'tip_r_mm':>9} {'tip_z_mm':>9} {'curl_deg':>9} {'R_mm':>7}")
     for s in result['long_steps']:
         print(f"{s['hours']:6.2f} {s['short_steps']:7d} {s['wall_s']:8.3f} {s['penetrations']:4d} "
+              f"{s['self_intersections']:6d} {s['inverted_cells']:4d} "
               f"{s['tip_radius_m'] * 1e3:9.2f} {s['tip_height_m'] * 1e3:9.2f} "
               f"{s['tip_curl_deg']:9.1f} {s['flower_radius_m'] * 1e3:7.2f}")
+    ratio = result['paper_ratio']  # None when no long step ran (--end-hours 0)
     print(f"total wall {result['total_wall_s']:.3f} s; paper {PAPER_WALL_S[args.scene]:.0f} s; "
-          f"ratio {result['paper_ratio']:.0f}")
+          f"ratio {'-' if ratio is None else format(ratio, '.0f')}")
 
 
 if __name__ == '__main__':
