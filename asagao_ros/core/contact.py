@@ -1,0 +1,426 @@
+"""Intersection-free contact: Incremental Potential Contact's barrier and CCD, in Numba.
+
+The paper's node-face collision (2.4 (5)) guards nodes against faces only; an edge can
+still pass through a face. Here every pair that can touch is a contact: a surface vertex
+against a surface triangle (PT) and a surface edge against a surface edge (EE), pairs
+sharing a node excluded. Following Li et al., "Incremental Potential Contact"
+(SIGGRAPH 2020):
+
+- the unsigned distance d of a pair gets the C2 log-barrier
+  b(d) = -(d - d_hat)^2 ln(d / d_hat) for 0 < d < d_hat (0 beyond, +inf at contact),
+  scaled by the barrier stiffness kappa [N/m] (b is in m^2, so kappa b is in J);
+- every step of the solver is cut by continuous collision detection (additive CCD,
+  Li et al., "Codimensional Incremental Potential Contact", 2021, Algorithm 1), so no
+  iterate ever passes through contact: the barrier is finite all along the way.
+
+A pair is a stencil of four nodes and four weights c with r = sum_k c_k x_k the vector
+between the two closest points (PT: c = (1, -w_a, -w_b, -w_c); EE: (1 - s, s, -(1 - t), -t)).
+By the envelope theorem the gradient of d = |r| is c_k r / d on node k, exact although the
+closest points move. The Hessian used is the Gauss-Newton term kappa b''(d) (c x n)(c x n)^T,
+n = r / d: rank one and positive semi-definite; the dropped term kappa b'(d) grad^2 d is
+negative semi-definite, so the kept matrix is an upper bound of the true one.
+
+Arrays: positions ``x`` [node_count, 3] m; ``pt`` int32 [k, 2] (vertex, triangle) and
+``ee`` int32 [k, 2] (edge, edge) index rows of ``vertices``, ``triangles``, ``edges``.
+"""
+import math
+
+import numpy as np
+from numba import njit
+
+# How close to its start distance a pair may come in one CCD-limited step: the step
+# stops once the distance has fallen to this fraction of the start (C-IPC uses 0.1).
+CCD_MIN_FRACTION = 0.1
+CCD_MAX_ITERATIONS = 200
+
+
+# ----- the barrier -----------------------------------------------------------------------
+@njit(cache=True)
+def barrier(d, d_hat):
+    """b(d) [m^2]: IPC's log-barrier, 0 for d >= d_hat, +inf for d <= 0."""
+    if d >= d_hat:
+        return 0.0
+    if d <= 0.0:
+        return np.inf
+    return -(d - d_hat) * (d - d_hat) * math.log(d / d_hat)
+
+
+@njit(cache=True)
+def barrier_d1(d, d_hat):
+    """db/dd [m] (<= 0)."""
+    if d >= d_hat or d <= 0.0:
+        return 0.0
+    return -2.0 * (d - d_hat) * math.log(d / d_hat) - (d - d_hat) * (d - d_hat) / d
+
+
+@njit(cache=True)
+def barrier_d2(d, d_hat):
+    """d^2b/dd^2 [-] (>= 0)."""
+    if d >= d_hat or d <= 0.0:
+        return 0.0
+    q = (d - d_hat) / d
+    return -2.0 * math.log(d / d_hat) - 4.0 * q + q * q
+
+
+# ----- closest points ----------------------------------------------------------------------
+@njit(cache=True)
+def point_triangle_weights(p, a, b, c):
+    """Barycentric weights (w_a, w_b, w_c) of the point of triangle abc closest to p
+    (Ericson, Real-Time Collision Detection, 5.1.5)."""
+    abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    apx, apy, apz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        return 1.0, 0.0, 0.0
+    bpx, bpy, bpz = p[0] - b[0], p[1] - b[1], p[2] - b[2]
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    if d3 >= 0.0 and d4 <= d3:
+        return 0.0, 1.0, 0.0
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        return 1.0 - v, v, 0.0
+    cpx, cpy, cpz = p[0] - c[0], p[1] - c[1], p[2] - c[2]
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    if d6 >= 0.0 and d5 <= d6:
+        return 0.0, 0.0, 1.0
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        return 1.0 - w, 0.0, w
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return 0.0, 1.0 - w, w
+    denom = va + vb + vc
+    if denom <= 0.0:  # degenerate (zero-area) triangle: fall back to its first corner
+        return 1.0, 0.0, 0.0
+    v = vb / denom
+    w = vc / denom
+    return 1.0 - v - w, v, w
+
+
+@njit(cache=True)
+def segment_segment_params(p1, q1, p2, q2):
+    """Parameters (s, t) in [0, 1] of the closest points p1 + s (q1 - p1) and
+    p2 + t (q2 - p2) of two segments (Ericson 5.1.9, degenerate cases included)."""
+    d1x, d1y, d1z = q1[0] - p1[0], q1[1] - p1[1], q1[2] - p1[2]
+    d2x, d2y, d2z = q2[0] - p2[0], q2[1] - p2[1], q2[2] - p2[2]
+    rx, ry, rz = p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
+    eps = 1e-30
+    if a <= eps and e <= eps:
+        return 0.0, 0.0
+    if a <= eps:
+        return 0.0, min(max(f / e, 0.0), 1.0)
+    c = d1x * rx + d1y * ry + d1z * rz
+    if e <= eps:
+        return min(max(-c / a, 0.0), 1.0), 0.0
+    b = d1x * d2x + d1y * d2y + d1z * d2z
+    denom = a * e - b * b
+    s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-20 * a * e else 0.0
+    t = (b * s + f) / e
+    if t < 0.0:
+        t = 0.0
+        s = min(max(-c / a, 0.0), 1.0)
+    elif t > 1.0:
+        t = 1.0
+        s = min(max((b - c) / a, 0.0), 1.0)
+    return s, t
+
+
+@njit(cache=True)
+def pair_stencil(x, kind, first, second, vertices, edges, triangles, nodes, weights):
+    """Fill the pair's four ``nodes`` and ``weights`` (see the module docstring) and
+    return its distance [m]. ``kind`` 0: PT (vertex row, triangle row), 1: EE."""
+    if kind == 0:
+        nodes[0] = vertices[first]
+        nodes[1] = triangles[second, 0]
+        nodes[2] = triangles[second, 1]
+        nodes[3] = triangles[second, 2]
+        wa, wb, wc = point_triangle_weights(x[nodes[0]], x[nodes[1]], x[nodes[2]],
+                                            x[nodes[3]])
+        weights[0] = 1.0
+        weights[1] = -wa
+        weights[2] = -wb
+        weights[3] = -wc
+    else:
+        nodes[0] = edges[first, 0]
+        nodes[1] = edges[first, 1]
+        nodes[2] = edges[second, 0]
+        nodes[3] = edges[second, 1]
+        s, t = segment_segment_params(x[nodes[0]], x[nodes[1]], x[nodes[2]], x[nodes[3]])
+        weights[0] = 1.0 - s
+        weights[1] = s
+        weights[2] = -(1.0 - t)
+        weights[3] = -t
+    rx = ry = rz = 0.0
+    for k in range(4):
+        rx += weights[k] * x[nodes[k], 0]
+        ry += weights[k] * x[nodes[k], 1]
+        rz += weights[k] * x[nodes[k], 2]
+    return math.sqrt(rx * rx + ry * ry + rz * rz)
+
+
+@njit(cache=True)
+def pair_distance(x, kind, first, second, vertices, edges, triangles):
+    """Unsigned distance [m] of one PT (``kind`` 0) or EE (1) pair."""
+    nodes = np.empty(4, np.int64)
+    weights = np.empty(4)
+    return pair_stencil(x, kind, first, second, vertices, edges, triangles, nodes, weights)
+
+
+# ----- broad phase -------------------------------------------------------------------------
+@njit(cache=True)
+def _boxes(x, dx, elements, pad):
+    """Axis-aligned boxes of ``elements`` (node rows) swept from x to x + dx, grown by pad."""
+    n = elements.shape[0]
+    lo = np.empty((n, 3))
+    hi = np.empty((n, 3))
+    for e in range(n):
+        for a in range(3):
+            lo[e, a] = np.inf
+            hi[e, a] = -np.inf
+        for k in range(elements.shape[1]):
+            i = elements[e, k]
+            for a in range(3):
+                p0 = x[i, a]
+                p1 = p0 + dx[i, a]
+                lo[e, a] = min(lo[e, a], p0, p1)
+                hi[e, a] = max(hi[e, a], p0, p1)
+        for a in range(3):
+            lo[e, a] -= pad
+            hi[e, a] += pad
+    return lo, hi
+
+
+@njit(cache=True)
+def _overlap(lo, hi, i, lo2, hi2, j):
+    return (lo[i, 0] <= hi2[j, 0] and lo2[j, 0] <= hi[i, 0] and lo[i, 1] <= hi2[j, 1]
+            and lo2[j, 1] <= hi[i, 1] and lo[i, 2] <= hi2[j, 2] and lo2[j, 2] <= hi[i, 2])
+
+
+@njit(cache=True)
+def _shares(a, b):
+    for i in range(a.shape[0]):
+        for j in range(b.shape[0]):
+            if a[i] == b[j]:
+                return True
+    return False
+
+
+@njit(cache=True)
+def _any_free(free, a, b):
+    for i in range(a.shape[0]):
+        if free[a[i]]:
+            return True
+    for j in range(b.shape[0]):
+        if free[b[j]]:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _sweep(lo_a, hi_a, elem_a, lo_b, hi_b, elem_b, free, same, out, count):
+    """Box pairs (a, b) that overlap, share no node and move (a free node), by a sweep
+    along x over b sorted by its lower x; ``same`` (a == b sets) keeps each pair once."""
+    order = np.argsort(lo_b[:, 0])
+    sorted_lo = lo_b[order, 0]
+    width = 0.0
+    for j in range(lo_b.shape[0]):
+        width = max(width, hi_b[j, 0] - lo_b[j, 0])
+    for i in range(lo_a.shape[0]):
+        start = np.searchsorted(sorted_lo, lo_a[i, 0] - width)
+        for q in range(start, order.shape[0]):
+            if sorted_lo[q] > hi_a[i, 0]:
+                break
+            j = order[q]
+            if same and j <= i:
+                continue
+            if not _overlap(lo_a, hi_a, i, lo_b, hi_b, j):
+                continue
+            if _shares(elem_a[i], elem_b[j]) or not _any_free(free, elem_a[i], elem_b[j]):
+                continue
+            if count < out.shape[0]:
+                out[count, 0] = i
+                out[count, 1] = j
+            count += 1
+    return count
+
+
+def candidate_pairs(x, dx, mesh, free_mask, d_hat):
+    """PT and EE pairs [k, 2] int32 whose boxes, swept along the step ``dx`` [node_count,
+    3] m and grown by d_hat / 2, overlap: every pair that can come within d_hat [m] of
+    contact anywhere on the segment x -> x + dx. Pairs of fixed nodes only are left out."""
+    vertices, edges, triangles = mesh
+    pad = 0.5 * d_hat
+    v_lo, v_hi = _boxes(x, dx, vertices.reshape(-1, 1), pad)
+    e_lo, e_hi = _boxes(x, dx, edges, pad)
+    t_lo, t_hi = _boxes(x, dx, triangles, pad)
+    result = []
+    for lo_a, hi_a, ea, lo_b, hi_b, eb, same in (
+            (v_lo, v_hi, vertices.reshape(-1, 1), t_lo, t_hi, triangles, False),
+            (e_lo, e_hi, edges, e_lo, e_hi, edges, True)):
+        out = np.empty((4096, 2), np.int32)
+        count = _sweep(lo_a, hi_a, ea, lo_b, hi_b, eb, free_mask, same, out, 0)
+        if count > out.shape[0]:
+            out = np.empty((count, 2), np.int32)
+            _sweep(lo_a, hi_a, ea, lo_b, hi_b, eb, free_mask, same, out, 0)
+        result.append(out[:count])
+    return result[0], result[1]
+
+
+# ----- energy, gradient, Hessian --------------------------------------------------------------
+@njit(cache=True)
+def barrier_energy(x, pt, ee, vertices, edges, triangles, d_hat, kappa):
+    """kappa sum b(d) [J] over the pairs; +inf if any pair touches."""
+    total = 0.0
+    nodes = np.empty(4, np.int64)
+    weights = np.empty(4)
+    for kind in range(2):
+        pairs = pt if kind == 0 else ee
+        for q in range(pairs.shape[0]):
+            d = pair_stencil(x, kind, pairs[q, 0], pairs[q, 1], vertices, edges, triangles,
+                             nodes, weights)
+            if d < d_hat:
+                if d <= 0.0:
+                    return np.inf
+                total += kappa * barrier(d, d_hat)
+    return total
+
+
+@njit(cache=True)
+def barrier_terms(x, pt, ee, vertices, edges, triangles, d_hat, kappa, grad,
+                  term_nodes, term_vectors, term_coeffs):
+    """Add the barrier's gradient [N] to ``grad`` [node_count, 3] and write its active
+    pairs as rank-one Hessian terms: ``term_nodes`` [k, 4], ``term_vectors`` [k, 4, 3]
+    (c_k n) and ``term_coeffs`` [k] (kappa b''(d), N/m). Returns (energy [J], active pair
+    count, smallest distance [m]); the arrays must hold every pair."""
+    total = 0.0
+    active = 0
+    closest = np.inf
+    nodes = np.empty(4, np.int64)
+    weights = np.empty(4)
+    for kind in range(2):
+        pairs = pt if kind == 0 else ee
+        for q in range(pairs.shape[0]):
+            d = pair_stencil(x, kind, pairs[q, 0], pairs[q, 1], vertices, edges, triangles,
+                             nodes, weights)
+            closest = min(closest, d)
+            if d >= d_hat or d <= 0.0:
+                continue
+            rx = ry = rz = 0.0
+            for k in range(4):
+                rx += weights[k] * x[nodes[k], 0]
+                ry += weights[k] * x[nodes[k], 1]
+                rz += weights[k] * x[nodes[k], 2]
+            nx, ny, nz = rx / d, ry / d, rz / d
+            total += kappa * barrier(d, d_hat)
+            g1 = kappa * barrier_d1(d, d_hat)
+            for k in range(4):
+                i = nodes[k]
+                grad[i, 0] += g1 * weights[k] * nx
+                grad[i, 1] += g1 * weights[k] * ny
+                grad[i, 2] += g1 * weights[k] * nz
+                term_nodes[active, k] = i
+                term_vectors[active, k, 0] = weights[k] * nx
+                term_vectors[active, k, 1] = weights[k] * ny
+                term_vectors[active, k, 2] = weights[k] * nz
+            term_coeffs[active] = kappa * barrier_d2(d, d_hat)
+            active += 1
+    return total, active, closest
+
+
+# ----- continuous collision detection ----------------------------------------------------
+@njit(cache=True)
+def _pair_motion_bound(dx, nodes, split):
+    """ACCD's l_p [m]: the largest motion of a node of the first side (``nodes[:split]``)
+    plus that of the second side along the step, after the pair's mean displacement is
+    removed (a common translation does not change the distance; removing it tightens the
+    bound). PT: split 1 (the vertex | the triangle); EE: split 2."""
+    mx = my = mz = 0.0
+    for k in range(4):
+        mx += dx[nodes[k], 0]
+        my += dx[nodes[k], 1]
+        mz += dx[nodes[k], 2]
+    mx *= 0.25
+    my *= 0.25
+    mz *= 0.25
+    side_a = 0.0
+    side_b = 0.0
+    for k in range(4):
+        ux = dx[nodes[k], 0] - mx
+        uy = dx[nodes[k], 1] - my
+        uz = dx[nodes[k], 2] - mz
+        m = math.sqrt(ux * ux + uy * uy + uz * uz)
+        if k < split:
+            side_a = max(side_a, m)
+        else:
+            side_b = max(side_b, m)
+    return side_a + side_b
+
+
+@njit(cache=True)
+def ccd_step(x, dx, pt, ee, vertices, edges, triangles, min_fraction, max_iterations):
+    """Largest alpha in [0, 1] such that no pair comes into contact on x -> x + alpha dx:
+    additive CCD. Each advance is 0.9 d / l_p, where l_p bounds how fast the pair's
+    distance can shrink (the distance is 1-Lipschitz in each node's position, and along a
+    linear step every point of an edge or triangle moves at most as far as its farthest
+    node), so the distance stays above 0.1 d of the last iterate at every instant;
+    a pair stops once it is within ``min_fraction`` of its starting distance. Conservative:
+    it can stop early, never late."""
+    alpha = 1.0
+    nodes = np.empty(4, np.int64)
+    weights = np.empty(4)
+    xt = x.copy()
+    for kind in range(2):
+        pairs = pt if kind == 0 else ee
+        for q in range(pairs.shape[0]):
+            d0 = pair_stencil(x, kind, pairs[q, 0], pairs[q, 1], vertices, edges, triangles,
+                              nodes, weights)
+            lp = _pair_motion_bound(dx, nodes, 1 if kind == 0 else 2)
+            if lp <= 0.0 or 0.9 * d0 >= lp * alpha:
+                continue
+            if d0 <= 0.0:
+                return 0.0
+            t = 0.0
+            d = d0
+            target = min_fraction * d0
+            for _ in range(max_iterations):
+                step = 0.9 * d / lp
+                if t + step >= alpha:
+                    t = alpha
+                    break
+                t += step
+                for k in range(4):
+                    i = nodes[k]
+                    xt[i, 0] = x[i, 0] + t * dx[i, 0]
+                    xt[i, 1] = x[i, 1] + t * dx[i, 1]
+                    xt[i, 2] = x[i, 2] + t * dx[i, 2]
+                d = pair_stencil(xt, kind, pairs[q, 0], pairs[q, 1], vertices, edges,
+                                 triangles, nodes, weights)
+                if d < target:
+                    break
+            for k in range(4):
+                i = nodes[k]
+                xt[i, 0] = x[i, 0]
+                xt[i, 1] = x[i, 1]
+                xt[i, 2] = x[i, 2]
+            alpha = min(alpha, t)
+    return alpha
+
+
+def surface_mesh(triangles):
+    """(vertices, edges, triangles) of a surface: the nodes it uses [v] int32, its unique
+    edges [e, 2] int32 and its triangles [t, 3] int32."""
+    triangles = np.ascontiguousarray(triangles, dtype=np.int32)
+    e = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    edges = np.ascontiguousarray(np.unique(e, axis=0), dtype=np.int32)
+    vertices = np.ascontiguousarray(np.unique(triangles), dtype=np.int32)
+    return vertices, edges, triangles

@@ -1,0 +1,672 @@
+"""The rest state of a long step, solved: Newton on springs, gravity, contact and volume.
+
+A long step of the paper ends when the network is at rest at the new rest lengths, i.e.
+at a stationary point of the potential
+
+    E(x) = sum_springs 1/2 k (|x_i - x_j| - L0)^2 + sum_nodes m g z
+           + kappa sum_pairs b(d_pair)                      (contact, :mod:`.contact`)
+           + kappa_v sum_tets |V0| b_v(V / V0)               (cells keep their orientation)
+
+over the free nodes' positions. This module finds it by Newton's method:
+
+- Hessian: per-spring blocks projected to positive semi-definite (the term across a
+  compressed spring, which would be negative, is dropped), and the Gauss-Newton rank-one
+  terms of the contact and volume barriers; a Levenberg-Marquardt shift mu I [N/m] where
+  the step had to be cut short, so soft bending modes do not throw a step into contact.
+- Linear solve: the free nodes are numbered by reverse Cuthill-McKee, which puts every
+  spring and cell in a narrow band; the band is factored by LAPACK's banded Cholesky.
+  Contact pairs that join nodes far apart in that order enter the factor by their
+  diagonal blocks only, and preconditioned conjugate gradients on the full matrix finish
+  the solve (the difference is of low rank: a few iterations).
+- Line search: the step is cut by continuous collision detection (no iterate ever
+  crosses), then halved until the energy decreases (Armijo); a tet whose volume would
+  change sign has infinite energy, so no iterate inverts a cell either.
+- Stop: once the largest net force on a free node is below ``residual_tolerance_n``.
+
+Cells: each hexahedral cell is split into the six tetrahedra of
+:data:`asagao_ros.core.audit.CELL_TETS`; b_v is the barrier of :mod:`.contact` on the
+ratio V / V0 with activation ``volume_activation`` (dimensionless) and stiffness
+``volume_stiffness_pa`` [Pa = J/m^3]. It is zero while every tet keeps more than that
+fraction of its bloom volume, so it changes nothing until a cell is about to fold.
+"""
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+from numba import njit
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+from . import contact
+
+ARMIJO_C = 1e-4
+# The Levenberg-Marquardt shift [N/m]: raised 10x after a step cut below half its
+# length, lowered 10x after a full step, 0 below its floor.
+MU_FLOOR = 1e-2
+MU_CEILING = 1e6
+PCG_RELATIVE_TOLERANCE = 1e-6
+PCG_MAX_ITERATIONS = 200
+import os
+_TRACE = bool(os.environ.get('NEWTON_TRACE'))
+
+
+@dataclass
+class RestProblem:
+    """Everything fixed about a scene's rest-state solve: which nodes move, their band
+    numbering, the contact surface and the tets whose volume is guarded.
+
+    ``node_rank`` [node_count] int64: position of a free node in the band order, -1 for
+    a fixed node. ``bandwidth``: of the DOF band (3 per node). ``mesh``: (vertices, edges,
+    triangles) of :func:`contact.surface_mesh`. ``tets`` [k, 4] int32 and
+    ``tet_volume0`` [k] m^3 (signed, at the bloom).
+    """
+
+    free_mask: np.ndarray
+    node_rank: np.ndarray
+    bandwidth: int
+    mesh: tuple
+    tets: np.ndarray
+    tet_volume0: np.ndarray
+
+    @property
+    def dof_count(self):
+        """Number of unknowns: 3 per free node."""
+        return 3 * int(np.count_nonzero(self.free_mask))
+
+
+def build_problem(*, free_mask, spring_i, spring_j, triangles, cells, cell_tets,
+                  reference_positions):
+    """A :class:`RestProblem` for the free nodes ``free_mask`` [node_count] bool, springs
+    ``spring_i``/``spring_j``, surface ``triangles`` [t, 3] and hexahedral ``cells`` [c, 8]
+    split by ``cell_tets`` [6, 4] (local corners), volumes taken at
+    ``reference_positions`` [node_count, 3] m."""
+    free_mask = np.asarray(free_mask, bool)
+    free = np.flatnonzero(free_mask)
+    local = -np.ones(free_mask.shape[0], np.int64)
+    local[free] = np.arange(free.shape[0])
+    keep = free_mask[spring_i] & free_mask[spring_j]
+    a, b = local[spring_i[keep]], local[spring_j[keep]]
+    n = free.shape[0]
+    graph = coo_matrix((np.ones(2 * a.shape[0]), (np.r_[a, b], np.r_[b, a])), shape=(n, n))
+    order = reverse_cuthill_mckee(graph.tocsr(), symmetric_mode=True)
+    rank = -np.ones(free_mask.shape[0], np.int64)
+    rank[free[order]] = np.arange(n)
+    node_band = int(np.max(np.abs(rank[spring_i[keep]] - rank[spring_j[keep]]), initial=0))
+    moving = free_mask[cells].any(axis=1)
+    tets = np.ascontiguousarray(cells[moving][:, cell_tets].reshape(-1, 4), dtype=np.int32)
+    # Every cell is fully connected by springs, so its tets lie within the spring band.
+    volume0 = tet_volumes(reference_positions, tets)
+    return RestProblem(free_mask=free_mask, node_rank=rank, bandwidth=3 * node_band + 2,
+                       mesh=contact.surface_mesh(triangles), tets=tets,
+                       tet_volume0=np.ascontiguousarray(volume0))
+
+
+@dataclass
+class NewtonReport:
+    """What one rest-state solve did. Forces [N], distances [m], energies [J], wall [s]."""
+
+    iterations: int
+    converged: bool
+    residual_n: float
+    energy_j: float
+    contacts: int
+    closest_m: float
+    smallest_volume_ratio: float
+    linear_iterations: int
+    ccd_cuts: int
+    wall_s: float
+    stalled: bool = False
+    energies_j: list = field(default_factory=list)
+
+
+# ----- energy terms ------------------------------------------------------------------------
+@njit(cache=True)
+def tet_volumes(x, tets):
+    """Signed volumes [m^3] of tets [k, 4]: (b - a) . ((c - a) x (d - a)) / 6."""
+    out = np.empty(tets.shape[0])
+    for t in range(tets.shape[0]):
+        a, b, c, d = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
+        ux, uy, uz = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
+        vx, vy, vz = x[c, 0] - x[a, 0], x[c, 1] - x[a, 1], x[c, 2] - x[a, 2]
+        wx, wy, wz = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
+        out[t] = (ux * (vy * wz - vz * wy) + uy * (vz * wx - vx * wz)
+                  + uz * (vx * wy - vy * wx)) / 6.0
+    return out
+
+
+@njit(cache=True)
+def _spring_terms(x, spring_i, spring_j, spring_k, spring_rest, grad, blocks, project):
+    """Spring energy [J]; adds its gradient [N] to ``grad``; writes each spring's 3x3
+    Hessian block [N/m] k (n n^T + (1 - L0/l)(I - n n^T)) to ``blocks``, with ``project``
+    the transverse factor clamped at 0 (the block's PSD projection)."""
+    e = 0.0
+    for s in range(spring_i.shape[0]):
+        i = spring_i[s]
+        j = spring_j[s]
+        dx = x[i, 0] - x[j, 0]
+        dy = x[i, 1] - x[j, 1]
+        dz = x[i, 2] - x[j, 2]
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        k = spring_k[s]
+        stretch = length - spring_rest[s]
+        e += 0.5 * k * stretch * stretch
+        if length <= 0.0:
+            continue
+        scale = k * stretch / length
+        grad[i, 0] += scale * dx
+        grad[i, 1] += scale * dy
+        grad[i, 2] += scale * dz
+        grad[j, 0] -= scale * dx
+        grad[j, 1] -= scale * dy
+        grad[j, 2] -= scale * dz
+        n0, n1, n2 = dx / length, dy / length, dz / length
+        transverse = 1.0 - spring_rest[s] / length
+        if project:
+            transverse = max(0.0, transverse)
+        for r in range(3):
+            nr = n0 if r == 0 else (n1 if r == 1 else n2)
+            for c in range(3):
+                nc = n0 if c == 0 else (n1 if c == 1 else n2)
+                eye = 1.0 if r == c else 0.0
+                blocks[s, r, c] = k * (nr * nc + transverse * (eye - nr * nc))
+    return e
+
+
+@njit(cache=True)
+def _spring_energy(x, spring_i, spring_j, spring_k, spring_rest):
+    e = 0.0
+    for s in range(spring_i.shape[0]):
+        i = spring_i[s]
+        j = spring_j[s]
+        dx = x[i, 0] - x[j, 0]
+        dy = x[i, 1] - x[j, 1]
+        dz = x[i, 2] - x[j, 2]
+        stretch = math.sqrt(dx * dx + dy * dy + dz * dz) - spring_rest[s]
+        e += 0.5 * spring_k[s] * stretch * stretch
+    return e
+
+
+@njit(cache=True)
+def _tet_terms(x, tets, volume0, activation, stiffness, grad, term_nodes, term_vectors,
+               term_coeffs, start, want_terms):
+    """Volume barrier: energy [J] (inf if a tet changed sign), gradient into ``grad``,
+    rank-one Gauss-Newton terms from row ``start``. Returns (energy, rows used, smallest
+    V / V0)."""
+    e = 0.0
+    rows = start
+    smallest = np.inf
+    for t in range(tets.shape[0]):
+        a, b, c, d = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
+        ux, uy, uz = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
+        vx, vy, vz = x[c, 0] - x[a, 0], x[c, 1] - x[a, 1], x[c, 2] - x[a, 2]
+        wx, wy, wz = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
+        # Gradients of V with respect to corners b, c, d (a's is minus their sum).
+        gbx, gby, gbz = (vy * wz - vz * wy) / 6.0, (vz * wx - vx * wz) / 6.0, (vx * wy - vy * wx) / 6.0
+        gcx, gcy, gcz = (wy * uz - wz * uy) / 6.0, (wz * ux - wx * uz) / 6.0, (wx * uy - wy * ux) / 6.0
+        gdx, gdy, gdz = (uy * vz - uz * vy) / 6.0, (uz * vx - ux * vz) / 6.0, (ux * vy - uy * vx) / 6.0
+        volume = ux * gbx + uy * gby + uz * gbz
+        ratio = volume / volume0[t]
+        smallest = min(smallest, ratio)
+        if ratio >= activation:
+            continue
+        if ratio <= 0.0:
+            return np.inf, rows, smallest
+        scale = stiffness * abs(volume0[t])
+        e += scale * contact.barrier(ratio, activation)
+        if not want_terms:
+            continue
+        g1 = scale * contact.barrier_d1(ratio, activation) / volume0[t]
+        grad[a, 0] -= g1 * (gbx + gcx + gdx)
+        grad[a, 1] -= g1 * (gby + gcy + gdy)
+        grad[a, 2] -= g1 * (gbz + gcz + gdz)
+        grad[b, 0] += g1 * gbx
+        grad[b, 1] += g1 * gby
+        grad[b, 2] += g1 * gbz
+        grad[c, 0] += g1 * gcx
+        grad[c, 1] += g1 * gcy
+        grad[c, 2] += g1 * gcz
+        grad[d, 0] += g1 * gdx
+        grad[d, 1] += g1 * gdy
+        grad[d, 2] += g1 * gdz
+        term_nodes[rows, 0] = a
+        term_nodes[rows, 1] = b
+        term_nodes[rows, 2] = c
+        term_nodes[rows, 3] = d
+        term_vectors[rows, 0, 0] = -(gbx + gcx + gdx)
+        term_vectors[rows, 0, 1] = -(gby + gcy + gdy)
+        term_vectors[rows, 0, 2] = -(gbz + gcz + gdz)
+        term_vectors[rows, 1, 0] = gbx
+        term_vectors[rows, 1, 1] = gby
+        term_vectors[rows, 1, 2] = gbz
+        term_vectors[rows, 2, 0] = gcx
+        term_vectors[rows, 2, 1] = gcy
+        term_vectors[rows, 2, 2] = gcz
+        term_vectors[rows, 3, 0] = gdx
+        term_vectors[rows, 3, 1] = gdy
+        term_vectors[rows, 3, 2] = gdz
+        term_coeffs[rows] = scale * contact.barrier_d2(ratio, activation) / (volume0[t] * volume0[t])
+        rows += 1
+    return e, rows, smallest
+
+
+@njit(cache=True)
+def _floor_terms(x, free_nodes, floor_z, d_hat, kappa, grad, diag, want):
+    """The base plane z = floor_z as a barrier on free nodes: energy [J]; z-gradient and
+    z-curvature [N/m] into ``grad`` / ``diag`` [node_count]."""
+    e = 0.0
+    for q in range(free_nodes.shape[0]):
+        i = free_nodes[q]
+        d = x[i, 2] - floor_z
+        if d >= d_hat:
+            continue
+        if d <= 0.0:
+            return np.inf
+        e += kappa * contact.barrier(d, d_hat)
+        if want:
+            grad[i, 2] += kappa * contact.barrier_d1(d, d_hat)
+            diag[i] += kappa * contact.barrier_d2(d, d_hat)
+    return e
+
+
+# ----- the band ---------------------------------------------------------------------------
+@njit(cache=True)
+def _add_block(ab, rank, a, b, block, sign, transpose):
+    """Add sign * block (H[a, b] = block, or block^T with ``transpose``) to the lower band."""
+    ra = rank[a]
+    rb = rank[b]
+    if ra < 0 or rb < 0:
+        return
+    for r in range(3):
+        for c in range(3):
+            value = sign * (block[c, r] if transpose else block[r, c])
+            i = 3 * ra + r
+            j = 3 * rb + c
+            if i >= j:
+                ab[i - j, j] += value
+            elif a == b:
+                continue
+            else:
+                ab[j - i, i] += value
+
+
+@njit(cache=True)
+def _assemble(ab, rank, spring_i, spring_j, blocks, term_nodes, term_vectors, term_coeffs,
+              term_count, floor_diag, mu, out_of_band):
+    """The band [bw + 1, dof] (LAPACK lower storage) of the PSD Hessian plus mu I.
+    A rank-one term whose nodes lie farther apart than the band enters by its diagonal
+    blocks only (each PSD) and is flagged in ``out_of_band``."""
+    ab[:, :] = 0.0
+    bw = ab.shape[0] - 1
+    for s in range(spring_i.shape[0]):
+        i = spring_i[s]
+        j = spring_j[s]
+        _add_block(ab, rank, i, i, blocks[s], 1.0, False)
+        _add_block(ab, rank, j, j, blocks[s], 1.0, False)
+        if rank[i] >= 0 and rank[j] >= 0:
+            if rank[i] >= rank[j]:
+                _add_block(ab, rank, i, j, blocks[s], -1.0, False)
+            else:
+                _add_block(ab, rank, j, i, blocks[s], -1.0, True)
+    block = np.empty((3, 3))
+    for t in range(term_count):
+        far = False
+        for k in range(4):
+            for m in range(k + 1, 4):
+                rk = rank[term_nodes[t, k]]
+                rm = rank[term_nodes[t, m]]
+                if rk >= 0 and rm >= 0 and 3 * abs(rk - rm) + 2 > bw:
+                    far = True
+        out_of_band[t] = far
+        beta = term_coeffs[t]
+        for k in range(4):
+            for m in range(4):
+                if m < k or (far and m != k):
+                    continue
+                nk = term_nodes[t, k]
+                nm = term_nodes[t, m]
+                if rank[nk] < 0 or rank[nm] < 0:
+                    continue
+                for r in range(3):
+                    for c in range(3):
+                        block[r, c] = beta * term_vectors[t, k, r] * term_vectors[t, m, c]
+                if k == m:
+                    _add_block(ab, rank, nk, nk, block, 1.0, False)
+                elif rank[nk] >= rank[nm]:
+                    _add_block(ab, rank, nk, nm, block, 1.0, False)
+                else:
+                    _add_block(ab, rank, nm, nk, block, 1.0, True)
+    for i in range(rank.shape[0]):
+        if rank[i] >= 0:
+            ab[0, 3 * rank[i] + 2] += floor_diag[i]
+    for j in range(ab.shape[1]):
+        ab[0, j] += mu
+
+
+@njit(cache=True)
+def _band_matvec(ab, v, out):
+    """out = A v for the symmetric band A in lower storage."""
+    n = v.shape[0]
+    out[:] = 0.0
+    for j in range(n):
+        out[j] += ab[0, j] * v[j]
+        for d in range(1, ab.shape[0]):
+            i = j + d
+            if i >= n:
+                break
+            a = ab[d, j]
+            out[i] += a * v[j]
+            out[j] += a * v[i]
+
+
+@njit(cache=True)
+def _far_matvec(rank, term_nodes, term_vectors, term_coeffs, out_of_band, v, out):
+    """out += the off-diagonal blocks of the out-of-band rank-one terms times v."""
+    for t in range(out_of_band.shape[0]):
+        if not out_of_band[t]:
+            continue
+        beta = term_coeffs[t]
+        for k in range(4):
+            rk = rank[term_nodes[t, k]]
+            if rk < 0:
+                continue
+            for m in range(4):
+                rm = rank[term_nodes[t, m]]
+                if m == k or rm < 0:
+                    continue
+                dot = (term_vectors[t, m, 0] * v[3 * rm] + term_vectors[t, m, 1] * v[3 * rm + 1]
+                       + term_vectors[t, m, 2] * v[3 * rm + 2])
+                for r in range(3):
+                    out[3 * rk + r] += beta * term_vectors[t, k, r] * dot
+
+
+@njit(cache=True)
+def _gather(grad, rank, out):
+    """Node gradient [node_count, 3] -> DOF vector in band order; returns the largest
+    nodal force norm [N] on a free node."""
+    worst = 0.0
+    for i in range(rank.shape[0]):
+        r = rank[i]
+        if r < 0:
+            continue
+        out[3 * r] = grad[i, 0]
+        out[3 * r + 1] = grad[i, 1]
+        out[3 * r + 2] = grad[i, 2]
+        worst = max(worst, math.sqrt(grad[i, 0] ** 2 + grad[i, 1] ** 2 + grad[i, 2] ** 2))
+    return worst
+
+
+@njit(cache=True)
+def _scatter(p, rank, out):
+    """DOF vector in band order -> node displacements [node_count, 3] (0 on fixed
+    nodes); returns the largest node displacement [m]."""
+    worst = 0.0
+    for i in range(rank.shape[0]):
+        r = rank[i]
+        if r < 0:
+            out[i, 0] = out[i, 1] = out[i, 2] = 0.0
+            continue
+        out[i, 0] = p[3 * r]
+        out[i, 1] = p[3 * r + 1]
+        out[i, 2] = p[3 * r + 2]
+        worst = max(worst, math.sqrt(p[3 * r] ** 2 + p[3 * r + 1] ** 2 + p[3 * r + 2] ** 2))
+    return worst
+
+
+# ----- the solver --------------------------------------------------------------------------
+@dataclass
+class _Terms:
+    energy: float
+    grad: np.ndarray
+    term_nodes: np.ndarray
+    term_vectors: np.ndarray
+    term_coeffs: np.ndarray
+    term_count: int
+    floor_diag: np.ndarray
+    contacts: int
+    closest: float
+    smallest_ratio: float
+
+
+class _Energy:
+    """E(x) and its derivatives for one solve (fixed rest lengths and parameters)."""
+
+    def __init__(self, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
+                 *, d_hat, kappa, volume_activation, volume_stiffness, floor_z, project):
+        self.p = problem
+        self.si, self.sj, self.sk, self.rest = spring_i, spring_j, spring_k, spring_rest
+        self.gravity = gravity_force
+        self.free_nodes = np.flatnonzero(problem.free_mask).astype(np.int64)
+        self.d_hat, self.kappa = d_hat, kappa
+        self.activation, self.stiffness = volume_activation, volume_stiffness
+        self.floor_z = floor_z
+        self.blocks = np.empty((spring_i.shape[0], 3, 3))
+        self.guard_volumes = volume_stiffness > 0 and volume_activation > 0
+        self.project = project
+        self._none = (np.empty((0, 3)), np.empty(0), np.empty((0, 4), np.int64),
+                      np.empty((0, 4, 3)))
+
+    def _gravity_energy(self, x):
+        return -float(np.sum(self.gravity[self.free_nodes] * x[self.free_nodes]))
+
+    def value(self, x, pt, ee):
+        """E(x) [J]; +inf where a pair touches or a tet has inverted."""
+        mesh = self.p.mesh
+        grad0, diag0, nodes0, vectors0 = self._none
+        e = _spring_energy(x, self.si, self.sj, self.sk, self.rest) + self._gravity_energy(x)
+        if self.kappa > 0:
+            e += contact.barrier_energy(x, pt, ee, mesh[0], mesh[1], mesh[2], self.d_hat,
+                                        self.kappa)
+            e += _floor_terms(x, self.free_nodes, self.floor_z, self.d_hat, self.kappa,
+                              grad0, diag0, False)
+        if self.guard_volumes:
+            ev, _, _ = _tet_terms(x, self.p.tets, self.p.tet_volume0, self.activation,
+                                  self.stiffness, grad0, nodes0, vectors0, diag0, 0, False)
+            e += ev
+        return e
+
+    def terms(self, x, pt, ee):
+        """Energy [J], gradient [N] and Hessian terms at x."""
+        mesh = self.p.mesh
+        grad = -self.gravity.copy()
+        e = _spring_terms(x, self.si, self.sj, self.sk, self.rest, grad, self.blocks,
+                          self.project)
+        e += self._gravity_energy(x)
+        capacity = pt.shape[0] + ee.shape[0] + (self.p.tets.shape[0] if self.guard_volumes else 0)
+        nodes = np.zeros((capacity, 4), np.int64)
+        vectors = np.zeros((capacity, 4, 3))
+        coeffs = np.zeros(capacity)
+        floor_diag = np.zeros(x.shape[0])
+        count = 0
+        closest = math.inf
+        if self.kappa > 0:
+            eb, count, closest = contact.barrier_terms(
+                x, pt, ee, mesh[0], mesh[1], mesh[2], self.d_hat, self.kappa, grad, nodes,
+                vectors, coeffs)
+            e += eb
+            e += _floor_terms(x, self.free_nodes, self.floor_z, self.d_hat, self.kappa,
+                              grad, floor_diag, True)
+        contacts = count
+        smallest = math.inf
+        if self.guard_volumes:
+            ev, count, smallest = _tet_terms(x, self.p.tets, self.p.tet_volume0,
+                                             self.activation, self.stiffness, grad, nodes,
+                                             vectors, coeffs, count, True)
+            e += ev
+        return _Terms(e, grad, nodes, vectors, coeffs, count, floor_diag, contacts, closest,
+                      smallest)
+
+    def newton_direction(self, terms, mu, rhs):
+        """Solve (H + mu I) p = rhs [DOF, band order] for the smallest shift mu' >= mu
+        [N/m] (10x steps from MU_FLOOR) that makes the matrix positive definite.
+        Returns (p, mu', CG iterations)."""
+        problem = self.p
+        n = problem.dof_count
+        bandwidth = _term_bandwidth(problem.node_rank, terms.term_nodes, terms.term_count)
+        # Widen the band for far contacts while that costs at most 4x the springs' band
+        # (n bw^2 flops) or the system is small; else PCG handles them.
+        if bandwidth > problem.bandwidth and (bandwidth <= 2 * problem.bandwidth or n <= 600):
+            width = min(bandwidth, n - 1)
+        else:
+            width = problem.bandwidth
+        ab = np.empty((width + 1, n))
+        far = np.zeros(terms.term_count, np.bool_)
+        while True:
+            _assemble(ab, problem.node_rank, self.si, self.sj, self.blocks, terms.term_nodes,
+                      terms.term_vectors, terms.term_coeffs, terms.term_count,
+                      terms.floor_diag, mu, far)
+            try:
+                factor = scipy.linalg.cholesky_banded(ab, lower=True, check_finite=False)
+            except np.linalg.LinAlgError:
+                mu = min(MU_CEILING, max(MU_FLOOR, 10.0 * mu))
+                if mu >= MU_CEILING:
+                    raise
+                continue
+            p = scipy.linalg.cho_solve_banded((factor, True), rhs, check_finite=False)
+            if not far.any():
+                return p, mu, 0
+            p, cg, positive = self._pcg(ab, factor, far, terms, rhs, p)
+            if positive:
+                return p, mu, cg
+            mu = min(MU_CEILING, max(MU_FLOOR, 10.0 * mu))
+
+    def _pcg(self, ab, factor, far, terms, rhs, p):
+        """Preconditioned CG on the full matrix (far terms whole), the factored band (far
+        terms by their diagonal blocks) as preconditioner, from its solution ``p``.
+        Returns (p, iterations, False if a direction of non-positive curvature showed)."""
+        rank = self.p.node_rank
+
+        def apply(v):
+            out = np.empty_like(v)
+            _band_matvec(ab, v, out)
+            _far_matvec(rank, terms.term_nodes, terms.term_vectors, terms.term_coeffs, far,
+                        v, out)
+            return out
+
+        r = rhs - apply(p)
+        z = scipy.linalg.cho_solve_banded((factor, True), r, check_finite=False)
+        d = z.copy()
+        rz = float(r @ z)
+        goal = PCG_RELATIVE_TOLERANCE * float(np.linalg.norm(rhs))
+        for k in range(PCG_MAX_ITERATIONS):
+            if math.sqrt(float(r @ r)) <= goal:
+                return p, k, True
+            q = apply(d)
+            curvature = float(d @ q)
+            if curvature <= 0.0:
+                return p, k, False
+            step = rz / curvature
+            p += step * d
+            r -= step * q
+            z = scipy.linalg.cho_solve_banded((factor, True), r, check_finite=False)
+            rz_new = float(r @ z)
+            d = z + (rz_new / rz) * d
+            rz = rz_new
+        return p, PCG_MAX_ITERATIONS, True
+
+
+@njit(cache=True)
+def _term_bandwidth(rank, term_nodes, term_count):
+    """The DOF band the rank-one terms would need."""
+    widest = 0
+    for t in range(term_count):
+        for k in range(4):
+            for m in range(k + 1, 4):
+                rk = rank[term_nodes[t, k]]
+                rm = rank[term_nodes[t, m]]
+                if rk >= 0 and rm >= 0:
+                    widest = max(widest, 3 * abs(rk - rm) + 2)
+    return widest
+
+
+def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force, *,
+                     residual_tolerance_n, max_iterations, d_hat_m, barrier_stiffness,
+                     volume_activation, volume_stiffness_pa, floor_z_m=0.0, max_move_m,
+                     project_springs=False, record_energy=False):
+    """Move the free nodes of ``x`` [node_count, 3] m (in place) to the rest state at
+    ``spring_rest`` [m] by Newton's method (see the module docstring).
+
+    ``residual_tolerance_n`` [N]: stop once the largest net force on a free node is below
+    it. ``d_hat_m`` [m], ``barrier_stiffness`` [N/m]: the contact barrier (0 stiffness:
+    no contact). ``volume_activation`` [-], ``volume_stiffness_pa`` [Pa]: the cell
+    barrier. ``floor_z_m`` [m]: the base plane. ``max_move_m`` [m]: no node moves farther
+    in one iteration (the direction is scaled down, not clipped per node).
+
+    Returns a :class:`NewtonReport`; ``energies_j`` holds E after every iteration when
+    ``record_energy``. Raises FloatingPointError on a non-finite state.
+    """
+    start = time.perf_counter()
+    energy = _Energy(problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
+                     d_hat=d_hat_m, kappa=barrier_stiffness,
+                     volume_activation=volume_activation, volume_stiffness=volume_stiffness_pa,
+                     floor_z=floor_z_m, project=project_springs)
+    mesh = problem.mesh
+    free_mask = problem.free_mask
+    rank = problem.node_rank
+    zero = np.zeros_like(x)
+    if barrier_stiffness > 0:
+        pt, ee = contact.candidate_pairs(x, zero, mesh, free_mask, d_hat_m)
+    else:
+        pt = ee = np.empty((0, 2), np.int32)
+    terms = energy.terms(x, pt, ee)
+    if not math.isfinite(terms.energy):
+        raise FloatingPointError('the rest-state solve started from a state in contact or '
+                                 'with an inverted cell (infinite barrier energy)')
+    g = np.empty(problem.dof_count)
+    dx = np.empty_like(x)
+    residual = _gather(terms.grad, rank, g)
+    mu = 0.0
+    iterations = linear = cuts = 0
+    stalled = False
+    energies = [terms.energy] if record_energy else []
+    while residual > residual_tolerance_n and iterations < max_iterations:
+        p, mu, cg = energy.newton_direction(terms, mu, -g)
+        linear += cg
+        longest = _scatter(p, rank, dx)
+        if longest > max_move_m:
+            dx *= max_move_m / longest
+        slope = float(np.sum(terms.grad * dx))
+        if not slope < 0.0:  # not a descent direction (round-off at the floor): stop
+            stalled = True
+            break
+        if barrier_stiffness > 0:
+            pt, ee = contact.candidate_pairs(x, dx, mesh, free_mask, d_hat_m)
+            alpha = contact.ccd_step(x, dx, pt, ee, mesh[0], mesh[1], mesh[2],
+                                     contact.CCD_MIN_FRACTION, contact.CCD_MAX_ITERATIONS)
+        else:
+            alpha = 1.0
+        if alpha < 1.0:
+            cuts += 1
+        ccd_alpha = alpha
+        while alpha > 1e-12:
+            xt = x + alpha * dx
+            et = energy.value(xt, pt, ee)
+            if et <= terms.energy + ARMIJO_C * alpha * slope:
+                break
+            alpha *= 0.5
+        else:
+            stalled = True
+            break
+        x[:] = xt
+        iterations += 1
+        terms = energy.terms(x, pt, ee)
+        residual = _gather(terms.grad, rank, g)
+        if record_energy:
+            energies.append(terms.energy)
+        if _TRACE:
+            print(f'  it {iterations} res {residual:.2e} alpha {alpha:.3g} ccd {ccd_alpha:.3g} mu {mu:.3g} cg {cg} longest {longest:.2e} contacts {terms.contacts} e {terms.energy:.6e}')
+        # The shift relaxes after every full step, and grows where a step had to be cut:
+        # a soft mode thrown into contact or up an energy wall.
+        if alpha >= 1.0:
+            mu = 0.0 if mu <= MU_FLOOR else mu * 0.1
+        elif alpha < 0.5:
+            mu = min(MU_CEILING, max(MU_FLOOR, mu * 10.0))
+    if not np.all(np.isfinite(x)):
+        raise FloatingPointError('the rest-state solve produced non-finite positions')
+    return NewtonReport(
+        iterations=iterations, converged=residual <= residual_tolerance_n,
+        residual_n=float(residual), energy_j=float(terms.energy), contacts=terms.contacts,
+        closest_m=float(terms.closest), smallest_volume_ratio=float(terms.smallest_ratio),
+        linear_iterations=linear, ccd_cuts=cuts, wall_s=time.perf_counter() - start,
+        stalled=stalled, energies_j=energies)
