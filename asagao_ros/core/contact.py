@@ -16,9 +16,8 @@ sharing a node excluded. Following Li et al., "Incremental Potential Contact"
 A pair is a stencil of four nodes and four weights c with r = sum_k c_k x_k the vector
 between the two closest points (PT: c = (1, -w_a, -w_b, -w_c); EE: (1 - s, s, -(1 - t), -t)).
 By the envelope theorem the gradient of d = |r| is c_k r / d on node k, exact although the
-closest points move. The Hessian used is the Gauss-Newton term kappa b''(d) (c x n)(c x n)^T,
-n = r / d: rank one and positive semi-definite; the dropped term kappa b'(d) grad^2 d is
-negative semi-definite, so the kept matrix is an upper bound of the true one.
+closest points move. The Hessian is kappa (b''(d) grad d grad d^T + b'(d) grad^2 d), grad^2 d by central
+differences of that exact gradient (:func:`barrier_hessian`).
 
 Arrays: positions ``x`` [node_count, 3] m; ``pt`` int32 [k, 2] (vertex, triangle) and
 ``ee`` int32 [k, 2] (edge, edge) index rows of ``vertices``, ``triangles``, ``edges``.
@@ -296,17 +295,79 @@ def barrier_energy(x, pt, ee, vertices, edges, triangles, d_hat, kappa):
 
 
 @njit(cache=True)
+def _local_gradient(pts, kind, grad):
+    """Distance [m] of a pair given by its four points ``pts`` [4, 3] (PT: vertex, then
+    the triangle; EE: one edge, then the other) and its gradient [-] into ``grad`` [12]."""
+    if kind == 0:
+        wa, wb, wc = point_triangle_weights(pts[0], pts[1], pts[2], pts[3])
+        w0, w1, w2, w3 = 1.0, -wa, -wb, -wc
+    else:
+        s, t = segment_segment_params(pts[0], pts[1], pts[2], pts[3])
+        w0, w1, w2, w3 = 1.0 - s, s, -(1.0 - t), -t
+    rx = w0 * pts[0, 0] + w1 * pts[1, 0] + w2 * pts[2, 0] + w3 * pts[3, 0]
+    ry = w0 * pts[0, 1] + w1 * pts[1, 1] + w2 * pts[2, 1] + w3 * pts[3, 1]
+    rz = w0 * pts[0, 2] + w1 * pts[1, 2] + w2 * pts[2, 2] + w3 * pts[3, 2]
+    d = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if d <= 0.0:
+        grad[:] = 0.0
+        return 0.0
+    k = 0
+    for w in (w0, w1, w2, w3):
+        grad[3 * k] = w * rx / d
+        grad[3 * k + 1] = w * ry / d
+        grad[3 * k + 2] = w * rz / d
+        k += 1
+    return d
+
+
+@njit(cache=True)
+def barrier_hessian(pts, kind, d_hat, kappa, out):
+    """The pair's barrier Hessian [N/m], 12 x 12: kappa (b'' g g^T + b' grad^2 d), with
+    grad^2 d the central difference of the exact gradient g (step 1e-3 d: the distance's
+    curvature scale is d, so the truncation error is about 1e-6 relative).
+
+    Not projected per pair (IPC projects each one to PSD): measured on the curling
+    pillar, the projection drops the negative curvature that the springs outweigh and
+    leaves Newton converging linearly (rate 0.8 per iteration with 50 pairs); the
+    solver shifts the whole matrix instead where it is not positive definite."""
+    g = np.empty(12)
+    d = _local_gradient(pts, kind, g)
+    h = 1e-3 * d
+    gp = np.empty(12)
+    gm = np.empty(12)
+    work = pts.copy()
+    hess = np.empty((12, 12))
+    for m in range(12):
+        node, axis = m // 3, m % 3
+        work[node, axis] = pts[node, axis] + h
+        _local_gradient(work, kind, gp)
+        work[node, axis] = pts[node, axis] - h
+        _local_gradient(work, kind, gm)
+        work[node, axis] = pts[node, axis]
+        for r in range(12):
+            hess[r, m] = (gp[r] - gm[r]) / (2.0 * h)
+    b1 = barrier_d1(d, d_hat)
+    b2 = barrier_d2(d, d_hat)
+    full = np.empty((12, 12))
+    for r in range(12):
+        for c in range(12):
+            full[r, c] = kappa * (b2 * g[r] * g[c] + 0.5 * b1 * (hess[r, c] + hess[c, r]))
+    out[:, :] = full
+
+
+@njit(cache=True)
 def barrier_terms(x, pt, ee, vertices, edges, triangles, d_hat, kappa, grad,
-                  term_nodes, term_vectors, term_coeffs):
-    """Add the barrier's gradient [N] to ``grad`` [node_count, 3] and write its active
-    pairs as rank-one Hessian terms: ``term_nodes`` [k, 4], ``term_vectors`` [k, 4, 3]
-    (c_k n) and ``term_coeffs`` [k] (kappa b''(d), N/m). Returns (energy [J], active pair
-    count, smallest distance [m]); the arrays must hold every pair."""
+                  term_nodes, term_blocks):
+    """Add the barrier's gradient [N] to ``grad`` [node_count, 3] and write each active
+    pair's four nodes to ``term_nodes`` [k, 4] and its Hessian [N/m] to
+    ``term_blocks`` [k, 12, 12]. Returns (energy [J], active pair count, smallest
+    distance [m]); the arrays must hold every pair."""
     total = 0.0
     active = 0
     closest = np.inf
     nodes = np.empty(4, np.int64)
     weights = np.empty(4)
+    pts = np.empty((4, 3))
     for kind in range(2):
         pairs = pt if kind == 0 else ee
         for q in range(pairs.shape[0]):
@@ -329,10 +390,9 @@ def barrier_terms(x, pt, ee, vertices, edges, triangles, d_hat, kappa, grad,
                 grad[i, 1] += g1 * weights[k] * ny
                 grad[i, 2] += g1 * weights[k] * nz
                 term_nodes[active, k] = i
-                term_vectors[active, k, 0] = weights[k] * nx
-                term_vectors[active, k, 1] = weights[k] * ny
-                term_vectors[active, k, 2] = weights[k] * nz
-            term_coeffs[active] = kappa * barrier_d2(d, d_hat)
+                for a in range(3):
+                    pts[k, a] = x[i, a]
+            barrier_hessian(pts, kind, d_hat, kappa, term_blocks[active])
             active += 1
     return total, active, closest
 

@@ -9,10 +9,13 @@ at a stationary point of the potential
 
 over the free nodes' positions. This module finds it by Newton's method:
 
-- Hessian: per-spring blocks projected to positive semi-definite (the term across a
-  compressed spring, which would be negative, is dropped), and the Gauss-Newton rank-one
-  terms of the contact and volume barriers; a Levenberg-Marquardt shift mu I [N/m] where
-  the step had to be cut short, so soft bending modes do not throw a step into contact.
+- Hessian: the exact one (springs, contact pairs and cell tets, the barriers' curvature
+  by central differences of their exact gradients), shifted by mu I [N/m] where it is
+  not positive definite (mu grows 10x until the Cholesky factor exists) and where a step
+  had to be cut short (so a soft bending mode does not throw a step into contact).
+  Projecting each spring or pair to PSD instead (the usual recipe) was measured here to
+  drop the curvature that makes Newton quadratic: 0.8 convergence rate per iteration
+  on the curling pillar against a few iterations to 1e-10 N unprojected.
 - Linear solve: the free nodes are numbered by reverse Cuthill-McKee, which puts every
   spring and cell in a narrow band; the band is factored by LAPACK's banded Cholesky.
   Contact pairs that join nodes far apart in that order enter the factor by their
@@ -48,8 +51,6 @@ MU_FLOOR = 1e-2
 MU_CEILING = 1e6
 PCG_RELATIVE_TOLERANCE = 1e-6
 PCG_MAX_ITERATIONS = 200
-import os
-_TRACE = bool(os.environ.get('NEWTON_TRACE'))
 
 
 @dataclass
@@ -117,7 +118,9 @@ class NewtonReport:
     linear_iterations: int
     ccd_cuts: int
     wall_s: float
+    last_move_m: float = 0.0
     stalled: bool = False
+    contact_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     energies_j: list = field(default_factory=list)
 
 
@@ -189,11 +192,11 @@ def _spring_energy(x, spring_i, spring_j, spring_k, spring_rest):
 
 
 @njit(cache=True)
-def _tet_terms(x, tets, volume0, activation, stiffness, grad, term_nodes, term_vectors,
-               term_coeffs, start, want_terms):
+def _tet_terms(x, tets, volume0, activation, stiffness, grad, term_nodes, term_blocks,
+               start, want_terms):
     """Volume barrier: energy [J] (inf if a tet changed sign), gradient into ``grad``,
-    rank-one Gauss-Newton terms from row ``start``. Returns (energy, rows used, smallest
-    V / V0)."""
+    Hessian blocks [N/m] (:func:`_volume_barrier_hessian`) from row ``start``.
+    Returns (energy, rows used, smallest V / V0)."""
     e = 0.0
     rows = start
     smallest = np.inf
@@ -234,21 +237,59 @@ def _tet_terms(x, tets, volume0, activation, stiffness, grad, term_nodes, term_v
         term_nodes[rows, 1] = b
         term_nodes[rows, 2] = c
         term_nodes[rows, 3] = d
-        term_vectors[rows, 0, 0] = -(gbx + gcx + gdx)
-        term_vectors[rows, 0, 1] = -(gby + gcy + gdy)
-        term_vectors[rows, 0, 2] = -(gbz + gcz + gdz)
-        term_vectors[rows, 1, 0] = gbx
-        term_vectors[rows, 1, 1] = gby
-        term_vectors[rows, 1, 2] = gbz
-        term_vectors[rows, 2, 0] = gcx
-        term_vectors[rows, 2, 1] = gcy
-        term_vectors[rows, 2, 2] = gcz
-        term_vectors[rows, 3, 0] = gdx
-        term_vectors[rows, 3, 1] = gdy
-        term_vectors[rows, 3, 2] = gdz
-        term_coeffs[rows] = scale * contact.barrier_d2(ratio, activation) / (volume0[t] * volume0[t])
+        _volume_barrier_hessian(x, a, b, c, d, volume0[t], activation, scale,
+                                term_blocks[rows])
         rows += 1
     return e, rows, smallest
+
+
+@njit(cache=True)
+def _volume_gradient(p, g):
+    """Volume [m^3] of the tet of corners ``p`` [4, 3] and its gradient [m^2] into g [12]."""
+    ux, uy, uz = p[1, 0] - p[0, 0], p[1, 1] - p[0, 1], p[1, 2] - p[0, 2]
+    vx, vy, vz = p[2, 0] - p[0, 0], p[2, 1] - p[0, 1], p[2, 2] - p[0, 2]
+    wx, wy, wz = p[3, 0] - p[0, 0], p[3, 1] - p[0, 1], p[3, 2] - p[0, 2]
+    g[3], g[4], g[5] = (vy * wz - vz * wy) / 6.0, (vz * wx - vx * wz) / 6.0, (vx * wy - vy * wx) / 6.0
+    g[6], g[7], g[8] = (wy * uz - wz * uy) / 6.0, (wz * ux - wx * uz) / 6.0, (wx * uy - wy * ux) / 6.0
+    g[9], g[10], g[11] = (uy * vz - uz * vy) / 6.0, (uz * vx - ux * vz) / 6.0, (ux * vy - uy * vx) / 6.0
+    for a in range(3):
+        g[a] = -(g[3 + a] + g[6 + a] + g[9 + a])
+    return ux * g[3] + uy * g[4] + uz * g[5]
+
+
+@njit(cache=True)
+def _volume_barrier_hessian(x, a, b, c, d, volume0, activation, scale, out):
+    """Hessian [N/m], 12 x 12, of scale b(V / V0): b'' g g^T / V0^2 + b' grad^2 V / V0,
+    grad^2 V by central differences of the exact (quadratic) gradient, which are exact
+    up to round-off. Not projected: see :func:`contact.barrier_hessian`."""
+    p = np.empty((4, 3))
+    for k, node in enumerate((a, b, c, d)):
+        for axis in range(3):
+            p[k, axis] = x[node, axis]
+    g = np.empty(12)
+    volume = _volume_gradient(p, g)
+    ratio = volume / volume0
+    h = 1e-3 * abs(volume0) ** (1.0 / 3.0)
+    gp = np.empty(12)
+    gm = np.empty(12)
+    hess = np.empty((12, 12))
+    for m in range(12):
+        node, axis = m // 3, m % 3
+        keep = p[node, axis]
+        p[node, axis] = keep + h
+        _volume_gradient(p, gp)
+        p[node, axis] = keep - h
+        _volume_gradient(p, gm)
+        p[node, axis] = keep
+        for r in range(12):
+            hess[r, m] = (gp[r] - gm[r]) / (2.0 * h)
+    b1 = scale * contact.barrier_d1(ratio, activation) / volume0
+    b2 = scale * contact.barrier_d2(ratio, activation) / (volume0 * volume0)
+    full = np.empty((12, 12))
+    for r in range(12):
+        for q in range(12):
+            full[r, q] = b2 * g[r] * g[q] + 0.5 * b1 * (hess[r, q] + hess[q, r])
+    out[:, :] = full
 
 
 @njit(cache=True)
@@ -292,11 +333,12 @@ def _add_block(ab, rank, a, b, block, sign, transpose):
 
 
 @njit(cache=True)
-def _assemble(ab, rank, spring_i, spring_j, blocks, term_nodes, term_vectors, term_coeffs,
-              term_count, floor_diag, mu, out_of_band):
-    """The band [bw + 1, dof] (LAPACK lower storage) of the PSD Hessian plus mu I.
-    A rank-one term whose nodes lie farther apart than the band enters by its diagonal
-    blocks only (each PSD) and is flagged in ``out_of_band``."""
+def _assemble(ab, rank, spring_i, spring_j, blocks, term_nodes, term_blocks, term_count,
+              floor_diag, mu, out_of_band):
+    """The band [bw + 1, dof] (LAPACK lower storage) of the Hessian plus mu I: spring
+    blocks, then the 12 x 12 terms of contacts and cells. A term whose nodes lie farther
+    apart than the band enters by its diagonal blocks only and is flagged in
+    ``out_of_band`` (conjugate gradients add the rest)."""
     ab[:, :] = 0.0
     bw = ab.shape[0] - 1
     for s in range(spring_i.shape[0]):
@@ -319,7 +361,6 @@ def _assemble(ab, rank, spring_i, spring_j, blocks, term_nodes, term_vectors, te
                 if rk >= 0 and rm >= 0 and 3 * abs(rk - rm) + 2 > bw:
                     far = True
         out_of_band[t] = far
-        beta = term_coeffs[t]
         for k in range(4):
             for m in range(4):
                 if m < k or (far and m != k):
@@ -330,7 +371,7 @@ def _assemble(ab, rank, spring_i, spring_j, blocks, term_nodes, term_vectors, te
                     continue
                 for r in range(3):
                     for c in range(3):
-                        block[r, c] = beta * term_vectors[t, k, r] * term_vectors[t, m, c]
+                        block[r, c] = term_blocks[t, 3 * k + r, 3 * m + c]
                 if k == m:
                     _add_block(ab, rank, nk, nk, block, 1.0, False)
                 elif rank[nk] >= rank[nm]:
@@ -361,12 +402,11 @@ def _band_matvec(ab, v, out):
 
 
 @njit(cache=True)
-def _far_matvec(rank, term_nodes, term_vectors, term_coeffs, out_of_band, v, out):
-    """out += the off-diagonal blocks of the out-of-band rank-one terms times v."""
+def _far_matvec(rank, term_nodes, term_blocks, out_of_band, v, out):
+    """out += the off-diagonal blocks of the out-of-band terms times v."""
     for t in range(out_of_band.shape[0]):
         if not out_of_band[t]:
             continue
-        beta = term_coeffs[t]
         for k in range(4):
             rk = rank[term_nodes[t, k]]
             if rk < 0:
@@ -375,10 +415,11 @@ def _far_matvec(rank, term_nodes, term_vectors, term_coeffs, out_of_band, v, out
                 rm = rank[term_nodes[t, m]]
                 if m == k or rm < 0:
                     continue
-                dot = (term_vectors[t, m, 0] * v[3 * rm] + term_vectors[t, m, 1] * v[3 * rm + 1]
-                       + term_vectors[t, m, 2] * v[3 * rm + 2])
                 for r in range(3):
-                    out[3 * rk + r] += beta * term_vectors[t, k, r] * dot
+                    acc = 0.0
+                    for c in range(3):
+                        acc += term_blocks[t, 3 * k + r, 3 * m + c] * v[3 * rm + c]
+                    out[3 * rk + r] += acc
 
 
 @njit(cache=True)
@@ -420,8 +461,7 @@ class _Terms:
     energy: float
     grad: np.ndarray
     term_nodes: np.ndarray
-    term_vectors: np.ndarray
-    term_coeffs: np.ndarray
+    term_blocks: np.ndarray
     term_count: int
     floor_diag: np.ndarray
     contacts: int
@@ -445,7 +485,7 @@ class _Energy:
         self.guard_volumes = volume_stiffness > 0 and volume_activation > 0
         self.project = project
         self._none = (np.empty((0, 3)), np.empty(0), np.empty((0, 4), np.int64),
-                      np.empty((0, 4, 3)))
+                      np.empty((0, 12, 12)))
 
     def _gravity_energy(self, x):
         return -float(np.sum(self.gravity[self.free_nodes] * x[self.free_nodes]))
@@ -453,7 +493,7 @@ class _Energy:
     def value(self, x, pt, ee):
         """E(x) [J]; +inf where a pair touches or a tet has inverted."""
         mesh = self.p.mesh
-        grad0, diag0, nodes0, vectors0 = self._none
+        grad0, diag0, nodes0, blocks0 = self._none
         e = _spring_energy(x, self.si, self.sj, self.sk, self.rest) + self._gravity_energy(x)
         if self.kappa > 0:
             e += contact.barrier_energy(x, pt, ee, mesh[0], mesh[1], mesh[2], self.d_hat,
@@ -462,7 +502,7 @@ class _Energy:
                               grad0, diag0, False)
         if self.guard_volumes:
             ev, _, _ = _tet_terms(x, self.p.tets, self.p.tet_volume0, self.activation,
-                                  self.stiffness, grad0, nodes0, vectors0, diag0, 0, False)
+                                  self.stiffness, grad0, nodes0, blocks0, 0, False)
             e += ev
         return e
 
@@ -475,15 +515,14 @@ class _Energy:
         e += self._gravity_energy(x)
         capacity = pt.shape[0] + ee.shape[0] + (self.p.tets.shape[0] if self.guard_volumes else 0)
         nodes = np.zeros((capacity, 4), np.int64)
-        vectors = np.zeros((capacity, 4, 3))
-        coeffs = np.zeros(capacity)
+        term_blocks = np.zeros((capacity, 12, 12))
         floor_diag = np.zeros(x.shape[0])
         count = 0
         closest = math.inf
         if self.kappa > 0:
             eb, count, closest = contact.barrier_terms(
                 x, pt, ee, mesh[0], mesh[1], mesh[2], self.d_hat, self.kappa, grad, nodes,
-                vectors, coeffs)
+                term_blocks)
             e += eb
             e += _floor_terms(x, self.free_nodes, self.floor_z, self.d_hat, self.kappa,
                               grad, floor_diag, True)
@@ -492,9 +531,9 @@ class _Energy:
         if self.guard_volumes:
             ev, count, smallest = _tet_terms(x, self.p.tets, self.p.tet_volume0,
                                              self.activation, self.stiffness, grad, nodes,
-                                             vectors, coeffs, count, True)
+                                             term_blocks, count, True)
             e += ev
-        return _Terms(e, grad, nodes, vectors, coeffs, count, floor_diag, contacts, closest,
+        return _Terms(e, grad, nodes, term_blocks, count, floor_diag, contacts, closest,
                       smallest)
 
     def newton_direction(self, terms, mu, rhs):
@@ -514,8 +553,7 @@ class _Energy:
         far = np.zeros(terms.term_count, np.bool_)
         while True:
             _assemble(ab, problem.node_rank, self.si, self.sj, self.blocks, terms.term_nodes,
-                      terms.term_vectors, terms.term_coeffs, terms.term_count,
-                      terms.floor_diag, mu, far)
+                      terms.term_blocks, terms.term_count, terms.floor_diag, mu, far)
             try:
                 factor = scipy.linalg.cholesky_banded(ab, lower=True, check_finite=False)
             except np.linalg.LinAlgError:
@@ -540,8 +578,7 @@ class _Energy:
         def apply(v):
             out = np.empty_like(v)
             _band_matvec(ab, v, out)
-            _far_matvec(rank, terms.term_nodes, terms.term_vectors, terms.term_coeffs, far,
-                        v, out)
+            _far_matvec(rank, terms.term_nodes, terms.term_blocks, far, v, out)
             return out
 
         r = rhs - apply(p)
@@ -618,6 +655,7 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
     residual = _gather(terms.grad, rank, g)
     mu = 0.0
     iterations = linear = cuts = 0
+    last_move = 0.0
     stalled = False
     energies = [terms.energy] if record_energy else []
     while residual > residual_tolerance_n and iterations < max_iterations:
@@ -649,13 +687,12 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
             stalled = True
             break
         x[:] = xt
+        last_move = alpha * longest if longest <= max_move_m else alpha * max_move_m
         iterations += 1
         terms = energy.terms(x, pt, ee)
         residual = _gather(terms.grad, rank, g)
         if record_energy:
             energies.append(terms.energy)
-        if _TRACE:
-            print(f'  it {iterations} res {residual:.2e} alpha {alpha:.3g} ccd {ccd_alpha:.3g} mu {mu:.3g} cg {cg} longest {longest:.2e} contacts {terms.contacts} e {terms.energy:.6e}')
         # The shift relaxes after every full step, and grows where a step had to be cut:
         # a soft mode thrown into contact or up an energy wall.
         if alpha >= 1.0:
@@ -669,4 +706,5 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
         residual_n=float(residual), energy_j=float(terms.energy), contacts=terms.contacts,
         closest_m=float(terms.closest), smallest_volume_ratio=float(terms.smallest_ratio),
         linear_iterations=linear, ccd_cuts=cuts, wall_s=time.perf_counter() - start,
-        stalled=stalled, energies_j=energies)
+        last_move_m=last_move, stalled=stalled,
+        contact_nodes=np.unique(terms.term_nodes[:terms.contacts]), energies_j=energies)

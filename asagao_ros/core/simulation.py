@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import quasistatic
+from . import audit, newton, quasistatic
 from . import topology as topo
 from .bloom import (bloom_rest_factors, place_radially, span_membrane,
                     upright_pillar_positions)
@@ -27,9 +27,13 @@ from .stability import largest_stiffness_eigenvalue, stable_tau
 from .wilt import WiltSchedule
 
 SCENES = ('pillar', 'flower')
-# How a long step reaches rest: the paper's short steps, or an equilibrium solve
-# (:mod:`asagao_ros.core.quasistatic`) on the same forces.
-SOLVERS = ('dynamics', 'quasistatic')
+# How a long step reaches rest: Newton on springs, gravity, contact barrier and cell
+# volumes (:mod:`asagao_ros.core.newton`, the default), the paper's short steps with its
+# node-face collision, or L-BFGS on the paper's forces (:mod:`asagao_ros.core.quasistatic`).
+SOLVERS = ('newton', 'dynamics', 'quasistatic')
+# No node moves farther in one Newton iteration [m]: a tenth of the flower's smallest
+# cell dimension at the tip, so a step through soft bending modes cannot fling a node.
+NEWTON_MAX_MOVE_M = 2e-3
 COLLISION_SCOPES = {'none': SCOPE_NONE, 'tips_first': SCOPE_TIPS_FIRST, 'all': SCOPE_ALL}
 
 
@@ -76,8 +80,12 @@ class SimConfig:
     contact_stiffness: float = 300.0     # [N/m] of that push
     fix_lower_half: bool = True          # the paper's cut (2.5): the tube is not stepped
     audit_crossings: bool = False
-    solver: str = 'dynamics'             # 'quasistatic': L-BFGS to residual_tolerance_n
-    residual_tolerance_n: float = 1e-6   # [N] the quasi-static solver's stopping rule
+    solver: str = 'newton'               # 'dynamics': the paper's; 'quasistatic': L-BFGS
+    residual_tolerance_n: float = 1e-7   # [N] the newton / quasistatic stopping rule
+    barrier_distance_m: float = 1e-4     # d_hat: contact acts between pairs closer than this
+    barrier_stiffness: float = 100.0     # kappa [N/m] of the contact barrier
+    cell_volume_activation: float = 0.1  # a tet below this fraction of its bloom volume resists
+    cell_volume_stiffness_pa: float = 1e6  # [Pa] of that resistance
 
     def replace(self, **changes):
         """A copy with ``changes`` applied."""
@@ -141,7 +149,7 @@ def validate_config(cfg):
                 'k_pillar_across', 'k_pillar_diagonal', 'k_membrane_along',
                 'k_membrane_across', 'k_membrane_diagonal', 'fade_duration_h', 'alpha',
                 'tau_s', 'delta_x_m', 'long_step_h', 'contact_margin_m',
-                'residual_tolerance_n')
+                'residual_tolerance_n', 'barrier_distance_m')
     for name in positive:
         value = getattr(cfg, name)
         if not (math.isfinite(value) and value > 0):
@@ -167,6 +175,12 @@ def validate_config(cfg):
                          'every contact is in the candidate lists')
     if cfg.contact_stiffness < 0:
         raise ValueError(f'contact_stiffness must be >= 0 N/m, got {cfg.contact_stiffness!r}')
+    if not (math.isfinite(cfg.barrier_stiffness) and cfg.barrier_stiffness > 0):
+        raise ValueError(f'barrier_stiffness must be finite and > 0 N/m, got {cfg.barrier_stiffness!r}')
+    if not 0.0 < cfg.cell_volume_activation < 1.0:
+        raise ValueError(f'cell_volume_activation must be in (0, 1), got {cfg.cell_volume_activation!r}')
+    if not (math.isfinite(cfg.cell_volume_stiffness_pa) and cfg.cell_volume_stiffness_pa > 0):
+        raise ValueError(f'cell_volume_stiffness_pa must be finite and > 0 Pa, got {cfg.cell_volume_stiffness_pa!r}')
 
 
 class Simulation:
@@ -204,6 +218,11 @@ class Simulation:
         self.collision_triangles = np.ascontiguousarray(np.concatenate(
             [t.triangles, interior_cross_sections(t.cells, cell_section)]))
         self._build_bloom()
+        self.cell_tet_signs = audit.cell_tet_signs(self.bloom_positions, t.cells)
+        self.rest_problem = newton.build_problem(
+            free_mask=~self.fixed_mask, spring_i=self.spring_i[self._active],
+            spring_j=self.spring_j[self._active], triangles=t.triangles, cells=t.cells,
+            cell_tets=audit.CELL_TETS, reference_positions=self.bloom_positions)
         self.reset()
 
     # ----- construction -------------------------------------------------------------
@@ -379,9 +398,41 @@ class Simulation:
             raise ValueError(f'a long step cannot go back in time (hours = {dt})')
         self.plant_time_h += dt
         self._update_rest_lengths()
+        if cfg.solver == 'newton':
+            return self.solve_rest_newton(max_iterations=max_short_steps)
         if cfg.solver == 'quasistatic':
             return self.solve_rest(max_iterations=max_short_steps)
         return self.relax(max_short_steps=max_short_steps)
+
+    def solve_rest_newton(self, *, max_iterations=None, residual_tolerance_n=None,
+                          record_energy=False):
+        """Solve the rest state at the current rest lengths by Newton
+        (:func:`newton.solve_rest_state`), warm-started from the current positions; a
+        capped solve continues where it stopped on the next call. ``short_steps`` of the
+        report counts Newton iterations. ``record_energy`` keeps E after each iteration
+        in ``self.last_energies_j`` [J]."""
+        cfg = self.config
+        cap = cfg.max_short_steps if max_iterations is None else int(max_iterations)
+        tol = cfg.residual_tolerance_n if residual_tolerance_n is None else residual_tolerance_n
+        active = self._active
+        report = newton.solve_rest_state(
+            self.positions, self.rest_problem, self.spring_i[active], self.spring_j[active],
+            self.spring_k[active], self.spring_rest[active], self.gravity_force,
+            residual_tolerance_n=tol, max_iterations=cap, d_hat_m=cfg.barrier_distance_m,
+            barrier_stiffness=cfg.barrier_stiffness,
+            volume_activation=cfg.cell_volume_activation,
+            volume_stiffness_pa=cfg.cell_volume_stiffness_pa, max_move_m=NEWTON_MAX_MOVE_M,
+            record_energy=record_energy)
+        self.velocities[:] = 0.0
+        self.contact_flags = np.zeros(self.topology.node_count, dtype=np.int8)
+        self.contact_flags[report.contact_nodes] = 1
+        self.last_energies_j = report.energies_j
+        return LongStepReport(
+            hours=self.plant_time_h, short_steps=report.iterations, settled=report.converged,
+            hit_cap=not report.converged and report.iterations >= cap,
+            contacts=report.contacts, crossings=0, base_contacts=0,
+            last_move_m=report.last_move_m, wall_s=report.wall_s,
+            residual_n=report.residual_n, stalled=report.stalled)
 
     def solve_rest(self, *, max_iterations=None):
         """Solve the rest state at the current rest lengths (quasi-static long step),
@@ -437,6 +488,16 @@ class Simulation:
                       self.spring_rest, self.gravity_force, force)
         return float(np.max(np.linalg.norm(force[self.free_nodes], axis=1)))
 
+    def self_intersections(self):
+        """(edge, triangle) pairs of the surface, sharing no node, where the edge passes
+        through the triangle: the exact test of :func:`audit.self_intersections`."""
+        return int(audit.self_intersections(self.positions, self.topology.triangles)[0])
+
+    def inverted_cells(self):
+        """Hexahedral cells with a tetrahedron turned against its bloom orientation."""
+        return int(audit.inverted_cells(self.positions, self.topology.cells,
+                                        self.cell_tet_signs))
+
     def penetrations(self):
         """Nodes lying inside the petal material of a part they are not attached to."""
         return int(count_embedded_nodes(self.positions, self.free_nodes, self.topology.cells,
@@ -475,26 +536,12 @@ class Simulation:
         return float(np.mean(self.pillar_curls_deg()))
 
     def pillar_curls_deg(self):
-        """Per pillar: how far its tip segment has turned since the bloom [deg], in the
-        pillar's radial plane, positive toward the flower axis. The centre line's segment
-        angles are unwrapped from the base up, so a tip that rolls past 180 deg keeps
-        counting instead of wrapping."""
-        D = self.topology.sections
-        n_pillar = 4 * (D + 1)
+        """Per pillar: how far it has rolled since the bloom [deg], positive toward the
+        flower axis: the rotation of its cross-section frames summed from base to tip
+        (:func:`audit.pillar_curls_deg`), so it cannot jump where a cell folds."""
         pillars = self.config.pillar_count if self.config.scene == 'flower' else 1
-        curls = np.empty(pillars)
-        for p in range(pillars):
-            corner = p * n_pillar + np.arange(4) * (D + 1)
-            tip = []
-            for x in (self.bloom_positions, self.positions):
-                centre = np.stack([x[corner + s].mean(axis=0) for s in range(D + 1)])
-                seg = np.diff(centre, axis=0)
-                radial = np.array([centre[0, 0], centre[0, 1], 0.0])
-                radial /= np.linalg.norm(radial)
-                phi = np.unwrap(np.arctan2(seg[:, 2], seg @ radial))
-                tip.append(phi[-1])
-            curls[p] = math.degrees(tip[1] - tip[0])
-        return curls
+        return audit.pillar_curls_deg(self.positions, self.bloom_positions, self.topology,
+                                      pillars)
 
 
 class _PillarBloom:

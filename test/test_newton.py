@@ -1,0 +1,152 @@
+"""The rest-state solver and its contact: barrier derivatives, CCD that never lets a step
+cross, converged rest states without self-intersection or inverted cells, judged by the
+independent oracle of :mod:`asagao_ros.core.audit`."""
+import numpy as np
+import pytest
+
+from asagao_ros.core import audit, contact, newton
+from asagao_ros.core.simulation import SimConfig, Simulation
+
+D_HAT = 1e-4
+
+
+def _mesh_one_triangle():
+    """Nodes 0-2: a triangle in z = 0 (1 mm legs); node 3 above it; nodes 4-5 an edge."""
+    x = np.array([[0.0, 0.0, 0.0], [1e-3, 0.0, 0.0], [0.0, 1e-3, 0.0],
+                  [2e-4, 2e-4, 5e-5], [-2e-4, 3e-4, 4e-5], [6e-4, 3e-4, 4e-5]])
+    vertices = np.array([3], np.int32)
+    edges = np.array([[0, 1], [1, 2], [0, 2], [4, 5]], np.int32)
+    triangles = np.array([[0, 1, 2]], np.int32)
+    return x, vertices, edges, triangles
+
+
+@pytest.mark.parametrize('kind', [0, 1])
+def test_barrier_gradient_and_hessian_match_finite_differences(kind):
+    x, vertices, edges, triangles = _mesh_one_triangle()
+    pt = np.array([[0, 0]], np.int32) if kind == 0 else np.empty((0, 2), np.int32)
+    ee = np.array([[3, 0]], np.int32) if kind == 1 else np.empty((0, 2), np.int32)
+    # EE: edge 4-5 crosses above edge 0-1 at 0.04 mm; PT: node 3 0.05 mm over the face.
+    if kind == 1:
+        x[4] = [3e-4, -2e-4, 4e-5]
+        x[5] = [3e-4, 2e-4, 4e-5]
+    kappa = 10.0
+    grad = np.zeros_like(x)
+    nodes = np.zeros((1, 4), np.int64)
+    blocks = np.zeros((1, 12, 12))
+    energy, active, _ = contact.barrier_terms(x, pt, ee, vertices, edges, triangles, D_HAT,
+                                              kappa, grad, nodes, blocks)
+    assert active == 1 and energy > 0
+    h = 1e-9
+    for node in nodes[0]:
+        for axis in range(3):
+            xp, xm = x.copy(), x.copy()
+            xp[node, axis] += h
+            xm[node, axis] -= h
+            fd = (contact.barrier_energy(xp, pt, ee, vertices, edges, triangles, D_HAT, kappa)
+                  - contact.barrier_energy(xm, pt, ee, vertices, edges, triangles, D_HAT,
+                                           kappa)) / (2 * h)
+            assert fd == pytest.approx(grad[node, axis], rel=1e-5, abs=1e-9)
+    # Hessian column by column from the analytic gradient.
+    for k, node in enumerate(nodes[0]):
+        for axis in range(3):
+            gp, gm = np.zeros_like(x), np.zeros_like(x)
+            xp, xm = x.copy(), x.copy()
+            xp[node, axis] += h
+            xm[node, axis] -= h
+            contact.barrier_terms(xp, pt, ee, vertices, edges, triangles, D_HAT, kappa, gp,
+                                  np.zeros((1, 4), np.int64), np.zeros((1, 12, 12)))
+            contact.barrier_terms(xm, pt, ee, vertices, edges, triangles, D_HAT, kappa, gm,
+                                  np.zeros((1, 4), np.int64), np.zeros((1, 12, 12)))
+            column = ((gp - gm) / (2 * h))[nodes[0]].ravel()
+            np.testing.assert_allclose(blocks[0][:, 3 * k + axis], column, rtol=1e-3,
+                                       atol=1e-3 * np.abs(column).max())
+
+
+def test_ccd_stops_a_node_aimed_straight_through_a_face_at_speed():
+    x, vertices, edges, triangles = _mesh_one_triangle()
+    free = np.zeros(x.shape[0], bool)
+    free[3] = True
+    dx = np.zeros_like(x)
+    dx[3, 2] = -0.05   # 5 cm in one step: 1000x the gap, straight through the face
+    pt, ee = contact.candidate_pairs(x, dx, (vertices, edges, triangles), free, D_HAT)
+    assert pt.shape[0] == 1
+    alpha = contact.ccd_step(x, dx, pt, ee, vertices, edges, triangles,
+                             contact.CCD_MIN_FRACTION, contact.CCD_MAX_ITERATIONS)
+    crossing = 5e-5 / 0.05
+    assert 0.0 < alpha < crossing
+    moved = x + alpha * dx
+    assert moved[3, 2] > 0.0
+    # Sampled densely, the path up to alpha never reaches the face.
+    for t in np.linspace(0.0, alpha, 200):
+        assert contact.pair_distance(x + t * dx, 0, 0, 0, vertices, edges, triangles) > 0.0
+
+
+def test_ccd_stops_an_edge_sweeping_through_an_edge():
+    x, vertices, edges, triangles = _mesh_one_triangle()
+    x[4] = [3e-4, -2e-4, 4e-5]
+    x[5] = [3e-4, 2e-4, 4e-5]
+    free = np.zeros(x.shape[0], bool)
+    free[[4, 5]] = True
+    dx = np.zeros_like(x)
+    dx[[4, 5], 2] = -1e-3
+    pt, ee = contact.candidate_pairs(x, dx, (vertices[:0], edges, triangles[:0]), free,
+                                     D_HAT)
+    alpha = contact.ccd_step(x, dx, pt, ee, vertices, edges, triangles,
+                             contact.CCD_MIN_FRACTION, contact.CCD_MAX_ITERATIONS)
+    assert 0.0 < alpha < 4e-5 / 1e-3
+    assert (x + alpha * dx)[4, 2] > 0.0
+
+
+@pytest.fixture(scope='module')
+def pillar_fades():
+    """One pillar faded for 5 h at gamma_i 0.3 / 0.5 / 0.7 with the defaults (newton),
+    audited at every long step."""
+    out = {}
+    for gamma in (0.3, 0.5, 0.7):
+        sim = Simulation(SimConfig(scene='pillar', gamma_inner=gamma))
+        steps = []
+        for _ in range(10):
+            report = sim.long_step()
+            steps.append(dict(report=report, curl=float(sim.pillar_curls_deg()[0]),
+                              crossings=sim.self_intersections(),
+                              inverted=sim.inverted_cells(), residual=report.residual_n))
+        out[gamma] = (sim, steps)
+    return out
+
+
+def test_pillar_fade_converges_every_long_step_without_crossing_or_inverting(pillar_fades):
+    for gamma, (sim, steps) in pillar_fades.items():
+        for k, step in enumerate(steps):
+            assert step['report'].settled, (gamma, k, step['residual'])
+            assert step['residual'] <= sim.config.residual_tolerance_n
+            assert step['crossings'] == 0, (gamma, k)
+            assert step['inverted'] == 0, (gamma, k)
+
+
+def test_larger_gamma_inner_curls_more_at_every_long_step(pillar_fades):
+    curls = {g: [s['curl'] for s in steps] for g, (_, steps) in pillar_fades.items()}
+    for k in range(10):
+        assert curls[0.3][k] < curls[0.5][k] < curls[0.7][k], k
+    assert curls[0.3][-1] > 90.0
+
+
+def test_energy_decreases_monotonically_in_every_solve():
+    sim = Simulation(SimConfig(scene='pillar', gamma_inner=0.7))
+    for _ in range(4):
+        sim.plant_time_h += sim.config.long_step_h
+        sim._update_rest_lengths()
+        report = sim.solve_rest_newton(record_energy=True)
+        e = np.array(sim.last_energies_j)
+        assert report.settled and e.shape[0] == report.short_steps + 1
+        assert np.all(np.diff(e) <= 1e-15), np.diff(e).max()
+
+
+@pytest.mark.parametrize('scene', ['pillar', 'flower'])
+def test_tightening_the_tolerance_tenfold_moves_no_node_more_than_a_tenth_of_a_mm(scene):
+    sim = Simulation(SimConfig(scene=scene))
+    for _ in range(3):
+        sim.long_step()
+    before = sim.positions.copy()
+    report = sim.solve_rest_newton(residual_tolerance_n=0.1 * sim.config.residual_tolerance_n)
+    assert report.settled
+    assert np.max(np.linalg.norm(sim.positions - before, axis=1)) < 1e-4
