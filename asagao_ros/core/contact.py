@@ -215,64 +215,202 @@ def _shares(a, b):
 
 
 @njit(cache=True)
-def _any_free(free, a, b):
-    for i in range(a.shape[0]):
-        if free[a[i]]:
-            return True
-    for j in range(b.shape[0]):
-        if free[b[j]]:
-            return True
-    return False
+def _cell_index(value, origin, inv_h, dim):
+    c = int((value - origin) * inv_h)
+    return min(max(c, 0), dim - 1)
 
 
 @njit(cache=True)
-def _sweep(lo_a, hi_a, elem_a, lo_b, hi_b, elem_b, free, same, out, count):
-    """Box pairs (a, b) that overlap, share no node and move (a free node), by a sweep
-    along x over b sorted by its lower x; ``same`` (a == b sets) keeps each pair once."""
-    order = np.argsort(lo_b[:, 0])
-    sorted_lo = lo_b[order, 0]
-    width = 0.0
-    for j in range(lo_b.shape[0]):
-        width = max(width, hi_b[j, 0] - lo_b[j, 0])
-    for i in range(lo_a.shape[0]):
-        start = np.searchsorted(sorted_lo, lo_a[i, 0] - width)
-        for q in range(start, order.shape[0]):
-            if sorted_lo[q] > hi_a[i, 0]:
-                break
-            j = order[q]
-            if same and j <= i:
-                continue
-            if not _overlap(lo_a, hi_a, i, lo_b, hi_b, j):
-                continue
-            if _shares(elem_a[i], elem_b[j]) or not _any_free(free, elem_a[i], elem_b[j]):
-                continue
-            if count < out.shape[0]:
-                out[count, 0] = i
-                out[count, 1] = j
-            count += 1
+def _grid_pairs(ids_a, lo_a, hi_a, elem_a, ids_b, lo_b, hi_b, elem_b, skip_b, out, count):
+    """Pairs (ids_a[p], ids_b[q]) whose boxes overlap and that share no node, by a
+    uniform grid: every b box is binned into the cells it touches, every a box looks in its cells,
+    and a pair is kept only in the cell holding the low corner of the two boxes'
+    intersection, so it is found once. A pair whose b element is in ``skip_b`` with an
+    id <= a's is left out (it is found the other way round when both sides are the same
+    set)."""
+    na, nb = lo_a.shape[0], lo_b.shape[0]
+    if na == 0 or nb == 0:
+        return count
+    origin = np.empty(3)
+    top = np.empty(3)
+    for a in range(3):
+        origin[a] = min(lo_a[:, a].min(), lo_b[:, a].min())
+        top[a] = max(hi_a[:, a].max(), hi_b[:, a].max())
+    # Cells twice the mean box extent: a long box spans several cells, most span one or two.
+    h = 0.0
+    for q in range(nb):
+        h += max(hi_b[q, 0] - lo_b[q, 0], hi_b[q, 1] - lo_b[q, 1], hi_b[q, 2] - lo_b[q, 2])
+    h = max(2.0 * h / nb, 1e-12)
+    # A far-flung node makes the scene huge: grow the cells until there are few of them.
+    while True:
+        dims = np.empty(3, np.int64)
+        for a in range(3):
+            dims[a] = int((top[a] - origin[a]) / h) + 1
+        if dims[0] * dims[1] * dims[2] <= 8 * (na + nb) + 64:
+            break
+        h *= 2.0
+    inv_h = 1.0 / h
+    cells = dims[0] * dims[1] * dims[2]
+    start = np.zeros(cells + 1, np.int64)
+    for pass_ in range(2):
+        if pass_ == 1:
+            for c in range(cells):
+                start[c + 1] += start[c]
+            fill = start[:-1].copy()
+            items = np.empty(start[cells], np.int64)
+        for q in range(nb):
+            x0 = _cell_index(lo_b[q, 0], origin[0], inv_h, dims[0])
+            x1 = _cell_index(hi_b[q, 0], origin[0], inv_h, dims[0])
+            y0 = _cell_index(lo_b[q, 1], origin[1], inv_h, dims[1])
+            y1 = _cell_index(hi_b[q, 1], origin[1], inv_h, dims[1])
+            z0 = _cell_index(lo_b[q, 2], origin[2], inv_h, dims[2])
+            z1 = _cell_index(hi_b[q, 2], origin[2], inv_h, dims[2])
+            for cx in range(x0, x1 + 1):
+                for cy in range(y0, y1 + 1):
+                    for cz in range(z0, z1 + 1):
+                        c = (cx * dims[1] + cy) * dims[2] + cz
+                        if pass_ == 0:
+                            start[c + 1] += 1
+                        else:
+                            items[fill[c]] = q
+                            fill[c] += 1
+    for p in range(na):
+        x0 = _cell_index(lo_a[p, 0], origin[0], inv_h, dims[0])
+        x1 = _cell_index(hi_a[p, 0], origin[0], inv_h, dims[0])
+        y0 = _cell_index(lo_a[p, 1], origin[1], inv_h, dims[1])
+        y1 = _cell_index(hi_a[p, 1], origin[1], inv_h, dims[1])
+        z0 = _cell_index(lo_a[p, 2], origin[2], inv_h, dims[2])
+        z1 = _cell_index(hi_a[p, 2], origin[2], inv_h, dims[2])
+        for cx in range(x0, x1 + 1):
+            for cy in range(y0, y1 + 1):
+                for cz in range(z0, z1 + 1):
+                    c = (cx * dims[1] + cy) * dims[2] + cz
+                    for k in range(start[c], start[c + 1]):
+                        q = items[k]
+                        if not _overlap(lo_a, hi_a, p, lo_b, hi_b, q):
+                            continue
+                        if (_cell_index(max(lo_a[p, 0], lo_b[q, 0]), origin[0], inv_h, dims[0]) != cx
+                                or _cell_index(max(lo_a[p, 1], lo_b[q, 1]), origin[1], inv_h, dims[1]) != cy
+                                or _cell_index(max(lo_a[p, 2], lo_b[q, 2]), origin[2], inv_h, dims[2]) != cz):
+                            continue
+                        a, b = ids_a[p], ids_b[q]
+                        if skip_b[b] and b <= a:
+                            continue
+                        if _shares(elem_a[a], elem_b[b]):
+                            continue
+                        if count < out.shape[0]:
+                            out[count, 0] = a
+                            out[count, 1] = b
+                        count += 1
     return count
+
+
+def _pairs(x, dx, pad, elem_a, ids_a, elem_b, ids_b, skip_b):
+    lo_a, hi_a = _boxes(x, dx, elem_a[ids_a], pad)
+    lo_b, hi_b = _boxes(x, dx, elem_b[ids_b], pad)
+    out = np.empty((65536, 2), np.int32)
+    count = _grid_pairs(ids_a, lo_a, hi_a, elem_a, ids_b, lo_b, hi_b, elem_b, skip_b, out, 0)
+    if count > out.shape[0]:
+        out = np.empty((count, 2), np.int32)
+        _grid_pairs(ids_a, lo_a, hi_a, elem_a, ids_b, lo_b, hi_b, elem_b, skip_b, out, 0)
+    return out[:count]
 
 
 def candidate_pairs(x, dx, mesh, free_mask, d_hat):
     """PT and EE pairs [k, 2] int32 whose boxes, swept along the step ``dx`` [node_count,
     3] m and grown by d_hat / 2, overlap: every pair that can come within d_hat [m] of
-    contact anywhere on the segment x -> x + dx. Pairs of fixed nodes only are left out."""
+    contact anywhere on the segment x -> x + dx. Pairs of fixed nodes only are left out
+    before the sweep (the fixed tube is most of the mesh and never moves)."""
     vertices, edges, triangles = mesh
     pad = 0.5 * d_hat
-    v_lo, v_hi = _boxes(x, dx, vertices.reshape(-1, 1), pad)
-    e_lo, e_hi = _boxes(x, dx, edges, pad)
-    t_lo, t_hi = _boxes(x, dx, triangles, pad)
-    result = []
-    for lo_a, hi_a, ea, lo_b, hi_b, eb, same in (
-            (v_lo, v_hi, vertices.reshape(-1, 1), t_lo, t_hi, triangles, False),
-            (e_lo, e_hi, edges, e_lo, e_hi, edges, True)):
-        out = np.empty((4096, 2), np.int32)
-        count = _sweep(lo_a, hi_a, ea, lo_b, hi_b, eb, free_mask, same, out, 0)
-        if count > out.shape[0]:
-            out = np.empty((count, 2), np.int32)
-            _sweep(lo_a, hi_a, ea, lo_b, hi_b, eb, free_mask, same, out, 0)
-        result.append(out[:count])
-    return result[0], result[1]
+    points = vertices.reshape(-1, 1)
+    moving_v = free_mask[vertices]
+    moving_e = free_mask[edges].any(axis=1)
+    moving_t = free_mask[triangles].any(axis=1)
+    ids = {name: np.flatnonzero(mask).astype(np.int64)
+           for name, mask in (('v', moving_v), ('fixed_v', ~moving_v), ('e', moving_e),
+                              ('t', moving_t))}
+    every_t = np.arange(triangles.shape[0], dtype=np.int64)
+    every_e = np.arange(edges.shape[0], dtype=np.int64)
+    no_skip_t = np.zeros(triangles.shape[0], np.bool_)
+    pt = np.concatenate([
+        _pairs(x, dx, pad, points, ids['v'], triangles, every_t, no_skip_t),
+        _pairs(x, dx, pad, points, ids['fixed_v'], triangles, ids['t'], no_skip_t)])
+    ee = _pairs(x, dx, pad, edges, ids['e'], edges, every_e, moving_e)
+    return np.ascontiguousarray(pt), np.ascontiguousarray(ee)
+
+
+@njit(cache=True)
+def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach):
+    """Rows of ``pairs`` that can come within ``reach`` [m] somewhere on x -> x + dx
+    (their distance minus the ACCD motion bound is below it)."""
+    keep = np.zeros(pairs.shape[0], np.bool_)
+    nodes = np.empty(4, np.int64)
+    weights = np.empty(4)
+    for q in range(pairs.shape[0]):
+        d = pair_stencil(x, kind, pairs[q, 0], pairs[q, 1], vertices, edges, triangles,
+                         nodes, weights)
+        keep[q] = d - _pair_motion_bound(dx, nodes, 1 if kind == 0 else 2) < reach
+    return keep
+
+
+# Skin of the candidate lists [m]: they are rebuilt once a step would take a node farther
+# than (skin - d_hat) / 2 from where they were built.
+CANDIDATE_SKIN_M = 1e-3
+
+
+class CandidateLists:
+    """Verlet lists of PT and EE candidates for one solve. Built with every element's box
+    swept along the step about to be taken (each node from b to b + d) and grown by the
+    skin; valid for any configuration whose every node lies within (skin - d_hat) / 2 of
+    its own build segment [b, b + d] (a pair closer than d_hat there has box gaps below
+    the skin at the build), so the broad phase runs only when nodes have travelled."""
+
+    def __init__(self, mesh, free_mask, d_hat, skin=CANDIDATE_SKIN_M):
+        self.mesh, self.free_mask, self.d_hat = mesh, free_mask, d_hat
+        self.skin = max(skin, 2.0 * d_hat)
+        self.build_x = self.build_dx = self.pairs = None
+        self.builds = 0
+
+    def _covers(self, y):
+        reach = 0.5 * (self.skin - self.d_hat)
+        return _segment_distance_max(y, self.build_x, self.build_dx) <= reach
+
+    def near(self, x):
+        """Candidates of every pair closer than d_hat at x."""
+        return self.along(x, np.zeros_like(x))
+
+    def along(self, x, dx):
+        """Candidates of every pair that comes within d_hat on x -> x + dx."""
+        if self.pairs is None or not (self._covers(x) and self._covers(x + dx)):
+            self.build_x, self.build_dx = x.copy(), dx.copy()
+            self.pairs = candidate_pairs(x, dx, self.mesh, self.free_mask, self.skin)
+            self.builds += 1
+        return self.pairs
+
+
+@njit(cache=True)
+def _segment_distance_max(y, b, d):
+    """Largest distance [m] of a node of y from its own segment [b, b + d]."""
+    worst = 0.0
+    for i in range(y.shape[0]):
+        dd = d[i, 0] * d[i, 0] + d[i, 1] * d[i, 1] + d[i, 2] * d[i, 2]
+        rx, ry, rz = y[i, 0] - b[i, 0], y[i, 1] - b[i, 1], y[i, 2] - b[i, 2]
+        t = 0.0
+        if dd > 0.0:
+            t = min(max((rx * d[i, 0] + ry * d[i, 1] + rz * d[i, 2]) / dd, 0.0), 1.0)
+        ex, ey, ez = rx - t * d[i, 0], ry - t * d[i, 1], rz - t * d[i, 2]
+        worst = max(worst, math.sqrt(ex * ex + ey * ey + ez * ez))
+    return worst
+
+
+def reachable_pairs(x, dx, pt, ee, mesh, d_hat):
+    """The PT and EE candidates that can come within d_hat [m] on x -> x + dx: the only
+    ones the barrier, its line search and the next iterate need."""
+    vertices, edges, triangles = mesh
+    keep_pt = _reachable(x, dx, pt, 0, vertices, edges, triangles, d_hat)
+    keep_ee = _reachable(x, dx, ee, 1, vertices, edges, triangles, d_hat)
+    return np.ascontiguousarray(pt[keep_pt]), np.ascontiguousarray(ee[keep_ee])
 
 
 # ----- energy, gradient, Hessian --------------------------------------------------------------
@@ -395,6 +533,21 @@ def barrier_terms(x, pt, ee, vertices, edges, triangles, d_hat, kappa, grad,
             barrier_hessian(pts, kind, d_hat, kappa, term_blocks[active])
             active += 1
     return total, active, closest
+
+
+@njit(cache=True)
+def active_pair_count(x, pt, ee, vertices, edges, triangles, d_hat):
+    """How many pairs are closer than d_hat [m] (rows :func:`barrier_terms` will write)."""
+    count = 0
+    nodes = np.empty(4, np.int64)
+    weights = np.empty(4)
+    for kind in range(2):
+        pairs = pt if kind == 0 else ee
+        for q in range(pairs.shape[0]):
+            if pair_stencil(x, kind, pairs[q, 0], pairs[q, 1], vertices, edges, triangles,
+                            nodes, weights) < d_hat:
+                count += 1
+    return count
 
 
 # ----- continuous collision detection ----------------------------------------------------

@@ -513,7 +513,10 @@ class _Energy:
         e = _spring_terms(x, self.si, self.sj, self.sk, self.rest, grad, self.blocks,
                           self.project)
         e += self._gravity_energy(x)
-        capacity = pt.shape[0] + ee.shape[0] + (self.p.tets.shape[0] if self.guard_volumes else 0)
+        capacity = (self.p.tets.shape[0] if self.guard_volumes else 0)
+        if self.kappa > 0:
+            capacity += contact.active_pair_count(x, pt, ee, mesh[0], mesh[1], mesh[2],
+                                                  self.d_hat)
         nodes = np.zeros((capacity, 4), np.int64)
         term_blocks = np.zeros((capacity, 12, 12))
         floor_diag = np.zeros(x.shape[0])
@@ -543,9 +546,9 @@ class _Energy:
         problem = self.p
         n = problem.dof_count
         bandwidth = _term_bandwidth(problem.node_rank, terms.term_nodes, terms.term_count)
-        # Widen the band for far contacts while that costs at most 4x the springs' band
-        # (n bw^2 flops) or the system is small; else PCG handles them.
-        if bandwidth > problem.bandwidth and (bandwidth <= 2 * problem.bandwidth or n <= 600):
+        # Widen the band for far contacts in a small system (a pillar); in a large one
+        # a wider band costs n bw^2 and PCG handles them instead.
+        if bandwidth > problem.bandwidth and n <= 600:
             width = min(bandwidth, n - 1)
         else:
             width = problem.bandwidth
@@ -641,9 +644,9 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
     mesh = problem.mesh
     free_mask = problem.free_mask
     rank = problem.node_rank
-    zero = np.zeros_like(x)
+    lists = contact.CandidateLists(mesh, free_mask, d_hat_m)
     if barrier_stiffness > 0:
-        pt, ee = contact.candidate_pairs(x, zero, mesh, free_mask, d_hat_m)
+        pt, ee = lists.near(x)
     else:
         pt = ee = np.empty((0, 2), np.int32)
     terms = energy.terms(x, pt, ee)
@@ -669,7 +672,7 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
             stalled = True
             break
         if barrier_stiffness > 0:
-            pt, ee = contact.candidate_pairs(x, dx, mesh, free_mask, d_hat_m)
+            pt, ee = contact.reachable_pairs(x, dx, *lists.along(x, dx), mesh, d_hat_m)
             alpha = contact.ccd_step(x, dx, pt, ee, mesh[0], mesh[1], mesh[2],
                                      contact.CCD_MIN_FRACTION, contact.CCD_MAX_ITERATIONS)
         else:
