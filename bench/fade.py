@@ -1,6 +1,6 @@
 """Fade a scene for the whole plant time and report every long step.
 
-    python bench/fade.py --scene flower [--gamma-inner 0.7] [--gamma-outer 0.05] [--json]
+    python bench/fade.py --scene flower [--gamma-inner 0.7] [--gamma-outer 0.05] [--solver newton] [--json]
 
 Prints, per long step: short steps, wall time, penetrations (nodes inside the petal
 material of a part they are not attached to; must be 0), self-intersections (pairs of a
@@ -73,13 +73,16 @@ def main(argv=None):
     parser.add_argument('--gamma-inner', type=float)
     parser.add_argument('--gamma-outer', type=float)
     parser.add_argument('--end-hours', type=float)
+    parser.add_argument('--solver', choices=('dynamics', 'newton', 'quasistatic'),
+                        help='how each long step reaches rest (default: the config\'s)')
     parser.add_argument('--json', action='store_true', help='print only the JSON report')
     args = parser.parse_args(argv)
     # A first, unmeasured construction compiles (or loads) the kernels.
     Simulation(SimConfig(scene='pillar', max_short_steps=1)).long_step()
     start = time.perf_counter()
     result = run(args.scene, gamma_inner=args.gamma_inner, gamma_outer=args.gamma_outer,
-                 end_hours=args.end_hours)
+                 end_hours=args.end_hours,
+                 overrides={'solver': args.solver} if args.solver else None)
     result['process_wall_s'] = time.perf_counter() - start
     if args.json:
         json.dump(result, sys.stdout, indent=1)

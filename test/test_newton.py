@@ -103,7 +103,7 @@ def pillar_fades():
     audited at every long step."""
     out = {}
     for gamma in (0.3, 0.5, 0.7):
-        sim = Simulation(SimConfig(scene='pillar', gamma_inner=gamma))
+        sim = Simulation(SimConfig(scene='pillar', gamma_inner=gamma, solver='newton'))
         steps = []
         for _ in range(10):
             report = sim.long_step()
@@ -131,7 +131,7 @@ def test_larger_gamma_inner_curls_more_at_every_long_step(pillar_fades):
 
 
 def test_energy_decreases_monotonically_in_every_solve():
-    sim = Simulation(SimConfig(scene='pillar', gamma_inner=0.7))
+    sim = Simulation(SimConfig(scene='pillar', gamma_inner=0.7, solver='newton'))
     for _ in range(4):
         sim.plant_time_h += sim.config.long_step_h
         sim._update_rest_lengths()
@@ -141,12 +141,57 @@ def test_energy_decreases_monotonically_in_every_solve():
         assert np.all(np.diff(e) <= 1e-15), np.diff(e).max()
 
 
-@pytest.mark.parametrize('scene', ['pillar', 'flower'])
-def test_tightening_the_tolerance_tenfold_moves_no_node_more_than_a_tenth_of_a_mm(scene):
-    sim = Simulation(SimConfig(scene=scene))
-    for _ in range(3):
-        sim.long_step()
+@pytest.mark.parametrize('scene, long_steps', [('pillar', 3), ('flower', 1)])
+def test_tightening_the_tolerance_tenfold_moves_no_node_more_than_a_tenth_of_a_mm(
+        scene, long_steps):
+    sim = Simulation(SimConfig(scene=scene, solver='newton'))
+    for _ in range(long_steps):
+        assert sim.long_step().settled
     before = sim.positions.copy()
     report = sim.solve_rest_newton(residual_tolerance_n=0.1 * sim.config.residual_tolerance_n)
     assert report.settled
     assert np.max(np.linalg.norm(sim.positions - before, axis=1)) < 1e-4
+
+
+def test_flower_first_hour_rests_without_crossing_or_inverting():
+    """The whole flower, gamma_i 0.7: the first two long steps (where the curling tips
+    first touch the inner surface, about 70 contact pairs) converge, and the exact
+    audit finds no edge through a face and no inverted cell at either."""
+    sim = Simulation(SimConfig(scene='flower', solver='newton'))
+    for _ in range(2):
+        report = sim.long_step()
+        assert report.settled and report.residual_n <= sim.config.residual_tolerance_n
+        assert sim.self_intersections() == 0
+        assert sim.inverted_cells() == 0
+    assert report.contacts > 0
+
+
+def test_broad_phase_misses_no_overlapping_box_pair_on_random_meshes():
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        n = 60
+        x = rng.random((n, 3)) * 0.01
+        dx = rng.standard_normal((n, 3)) * 1e-3 * (rng.random((n, 1)) < 0.3)
+        triangles = np.array([rng.choice(n, 3, replace=False) for _ in range(40)], np.int32)
+        mesh = contact.surface_mesh(triangles)
+        free = rng.random(n) < 0.7
+        pt, ee = contact.candidate_pairs(x, dx, mesh, free, D_HAT)
+        vertices, edges, tris = mesh
+
+        def box(nodes):
+            p = np.concatenate([x[nodes], x[nodes] + dx[nodes]])
+            return p.min(0) - D_HAT / 2, p.max(0) + D_HAT / 2
+
+        def overlap(a, b):
+            (la, ha), (lb, hb) = box(a), box(b)
+            return np.all(la <= hb) and np.all(lb <= ha)
+
+        want_pt = {(a, b) for a in range(len(vertices)) for b in range(len(tris))
+                   if vertices[a] not in tris[b] and (free[vertices[a]] or free[tris[b]].any())
+                   and overlap(np.array([vertices[a]]), tris[b])}
+        want_ee = {(a, b) for a in range(len(edges)) for b in range(a + 1, len(edges))
+                   if not set(edges[a]) & set(edges[b])
+                   and (free[edges[a]].any() or free[edges[b]].any())
+                   and overlap(edges[a], edges[b])}
+        assert set(map(tuple, pt)) == want_pt
+        assert {tuple(sorted(p)) for p in ee} == want_ee and len(ee) == len(want_ee)

@@ -49,8 +49,9 @@ ARMIJO_C = 1e-4
 # length, lowered 10x after a full step, 0 below its floor.
 MU_FLOOR = 1e-2
 MU_CEILING = 1e6
-PCG_RELATIVE_TOLERANCE = 1e-6
-PCG_MAX_ITERATIONS = 200
+# Inexact Newton: the direction needs no more digits than the step will keep.
+PCG_RELATIVE_TOLERANCE = 1e-3
+PCG_MAX_ITERATIONS = 50
 
 
 @dataclass
