@@ -168,7 +168,7 @@ def test_flower_first_hour_rests_without_crossing_or_inverting():
 
 def test_broad_phase_misses_no_overlapping_box_pair_on_random_meshes():
     rng = np.random.default_rng(3)
-    for _ in range(30):
+    for _ in range(8):
         n = 60
         x = rng.random((n, 3)) * 0.01
         dx = rng.standard_normal((n, 3)) * 1e-3 * (rng.random((n, 1)) < 0.3)

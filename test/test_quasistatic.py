@@ -149,6 +149,6 @@ def test_simulation_long_step_uses_the_configured_solver_to_its_tolerance():
     report = sim.long_step()
     assert np.isnan(report.residual_n) and report.short_steps > 0
     with pytest.raises(ValueError, match='solver'):
-        Simulation(cfg.replace(solver='newton'))
+        Simulation(cfg.replace(solver='verlet'))
     with pytest.raises(ValueError, match='residual_tolerance_n'):
         Simulation(cfg.replace(residual_tolerance_n=0.0))

@@ -372,8 +372,8 @@ def test_solver_switches_to_quasistatic_while_running(harness):
     paused_at = sim.simulation.plant_time_h
     results = client.set(solver='quasistatic', residual_tolerance_n=1e-7)
     assert all(r.successful for r in results), [r.reason for r in results]
-    refused = client.set(solver='newton')[0]
-    assert not refused.successful and 'dynamics, quasistatic' in refused.reason
+    refused = client.set(solver='verlet')[0]
+    assert not refused.successful and 'dynamics, newton, quasistatic' in refused.reason
     assert client.get('solver').string_value == 'quasistatic'
     response = client.trigger(client.step)
     assert response.success, response.message

@@ -182,17 +182,17 @@ PARAMETERS = (
          'intersection, no inverted cell), the paper\'s short steps with its node-face '
          'collision until delta_x_m (dynamics), or L-BFGS on the paper\'s forces '
          '(quasistatic)', LIVE, choices=SOLVERS),
-    _cfg('residual_tolerance_n', 'N', 'newton / quasistatic: a long step is done when the '
+    _cfg('residual_tolerance_n', 'N', 'Newton / quasistatic solvers: a long step is done when the '
          'largest net force on a free node is below this', LIVE, (1e-12, 1.0, 0.0)),
-    _cfg('barrier_distance_m', 'm', 'newton: contact distance d_hat; surface vertex-'
+    _cfg('barrier_distance_m', 'm', 'Newton solver: contact distance d_hat; surface vertex-'
          'triangle and edge-edge pairs closer than this push apart (log-barrier, IPC); '
          'below the bloom\'s closest gap of 0.18 mm', LIVE, (1e-6, 1.5e-4, 0.0)),
-    _cfg('barrier_stiffness', 'N/m', 'newton: stiffness kappa of the contact barrier',
+    _cfg('barrier_stiffness', 'N/m', 'Newton solver: stiffness kappa of the contact barrier',
          LIVE, (1e-3, 1e6, 0.0)),
-    _cfg('cell_volume_activation', '', 'newton: a cell tetrahedron resists further '
+    _cfg('cell_volume_activation', '', 'Newton solver: a cell tetrahedron resists further '
          'compression below this fraction of its bloom volume (it never inverts)', LIVE,
          (0.001, 0.5, 0.0)),
-    _cfg('cell_volume_stiffness_pa', 'Pa', 'newton: stiffness of that resistance', LIVE,
+    _cfg('cell_volume_stiffness_pa', 'Pa', 'Newton solver: stiffness of that resistance', LIVE,
          (1.0, 1e9, 0.0)),
     _cfg('collision_scope', '', 'Nodes tested against faces: none, the tips until the '
          'first contact then all (tips_first), or all', RESET,

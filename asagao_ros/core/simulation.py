@@ -82,7 +82,7 @@ class SimConfig:
     fix_lower_half: bool = True          # the paper's cut (2.5): the tube is not stepped
     audit_crossings: bool = False
     solver: str = 'dynamics'             # 'newton': the rest state, contact-safe; 'quasistatic': L-BFGS
-    residual_tolerance_n: float = 1e-7   # [N] the newton / quasistatic stopping rule
+    residual_tolerance_n: float = 1e-6   # [N] the newton / quasistatic stopping rule
     barrier_distance_m: float = 1e-4     # d_hat: contact acts between pairs closer than this
     barrier_stiffness: float = 100.0     # kappa [N/m] of the contact barrier
     cell_volume_activation: float = 0.1  # a tet below this fraction of its bloom volume resists

@@ -60,17 +60,26 @@ def largest_stiffness_eigenvalue(x, spring_i, spring_j, spring_k, spring_rest, f
     rng = np.random.default_rng(seed)
     vec = rng.standard_normal(x.shape)
     vec[~free_mask] = 0.0
+    # The whole loop in Numba: in Python its per-iteration overhead was most of the
+    # ~100 ms that every gamma change spends validating the new limit (flower).
+    return 1.02 * _power_iteration(x, spring_i, spring_j, spring_k, spring_rest, free_mask,
+                                   vec, iterations)
+
+
+@njit(cache=True)
+def _power_iteration(x, spring_i, spring_j, spring_k, spring_rest, free_mask, vec,
+                     iterations):
     out = np.zeros_like(vec)
     lam = 0.0
     for _ in range(iterations):
-        norm = np.linalg.norm(vec)
+        norm = math.sqrt(np.sum(vec * vec))
         if norm == 0.0:
             return 0.0
         vec /= norm
         _stiffness_times(x, spring_i, spring_j, spring_k, spring_rest, free_mask, vec, out)
-        lam = float(np.sum(vec * out))
+        lam = np.sum(vec * out)
         vec, out = out, vec
-    return 1.02 * lam
+    return lam
 
 
 def amplification_radius(lam, tau, mass, damping_c):
