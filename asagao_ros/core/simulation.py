@@ -218,6 +218,7 @@ class Simulation:
         cell_section = t.node_section[t.cells].min(axis=1)
         self.collision_triangles = np.ascontiguousarray(np.concatenate(
             [t.triangles, interior_cross_sections(t.cells, cell_section)]))
+        self._stable_limits = set()  # (gamma_i, gamma_o, w) whose tau bound was checked
         self._build_bloom()
         self.cell_tet_signs = audit.cell_tet_signs(self.bloom_positions, t.cells)
         self.rest_problem = newton.build_problem(
@@ -344,10 +345,16 @@ class Simulation:
         validate_config(new)
         old = self.config
         self.config = new
+        # The bound depends on the limit contraction only: a pair checked once is not
+        # checked again (a slider going back and forth costs one power iteration a value).
+        limit = (new.gamma_inner, new.gamma_outer, new.between_weight)
+        stable = self._stable_limits
         try:
-            self._check_tau(self.bloom_positions,
-                            self.spring_bloom_rest * self._limit_factors(self.spring_bloom_rest.shape[0]),
-                            ~self.fixed_mask, 'the new gammas')
+            if limit not in stable:
+                self._check_tau(self.bloom_positions,
+                                self.spring_bloom_rest * self._limit_factors(self.spring_bloom_rest.shape[0]),
+                                ~self.fixed_mask, 'the new gammas')
+                stable.add(limit)
         except ValueError:
             self.config = old
             raise
