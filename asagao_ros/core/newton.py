@@ -43,6 +43,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from . import contact
+from .kernels import spring_energy
 
 ARMIJO_C = 1e-4
 # The Levenberg-Marquardt shift [N/m]: raised 10x after a step cut below half its
@@ -175,20 +176,6 @@ def _spring_terms(x, spring_i, spring_j, spring_k, spring_rest, grad, blocks, pr
                 nc = n0 if c == 0 else (n1 if c == 1 else n2)
                 eye = 1.0 if r == c else 0.0
                 blocks[s, r, c] = k * (nr * nc + transverse * (eye - nr * nc))
-    return e
-
-
-@njit(cache=True)
-def _spring_energy(x, spring_i, spring_j, spring_k, spring_rest):
-    e = 0.0
-    for s in range(spring_i.shape[0]):
-        i = spring_i[s]
-        j = spring_j[s]
-        dx = x[i, 0] - x[j, 0]
-        dy = x[i, 1] - x[j, 1]
-        dz = x[i, 2] - x[j, 2]
-        stretch = math.sqrt(dx * dx + dy * dy + dz * dz) - spring_rest[s]
-        e += 0.5 * spring_k[s] * stretch * stretch
     return e
 
 
@@ -495,7 +482,7 @@ class _Energy:
         """E(x) [J]; +inf where a pair touches or a tet has inverted."""
         mesh = self.p.mesh
         grad0, diag0, nodes0, blocks0 = self._none
-        e = _spring_energy(x, self.si, self.sj, self.sk, self.rest) + self._gravity_energy(x)
+        e = spring_energy(x, self.si, self.sj, self.sk, self.rest) + self._gravity_energy(x)
         if self.kappa > 0:
             e += contact.barrier_energy(x, pt, ee, mesh[0], mesh[1], mesh[2], self.d_hat,
                                         self.kappa)
