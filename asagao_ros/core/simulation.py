@@ -220,6 +220,8 @@ class Simulation:
             [t.triangles, interior_cross_sections(t.cells, cell_section)]))
         self._stable_limits = set()  # (gamma_i, gamma_o, w) whose tau bound was checked
         self._build_bloom()
+        # _build_bloom checked the configured limit already (tau_max_s).
+        self._stable_limits.add((cfg.gamma_inner, cfg.gamma_outer, cfg.between_weight))
         self.cell_tet_signs = audit.cell_tet_signs(self.bloom_positions, t.cells)
         self.rest_problem = newton.build_problem(
             free_mask=~self.fixed_mask, spring_i=self.spring_i[self._active],
