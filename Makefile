@@ -34,7 +34,7 @@ $(STAMP): $(REQS) setup.py
 	rm -f $(VENV)/.installed-* && touch $@
 
 test: venv
-	$(PY) -m pytest -q test
+	$(PY) -m pytest -q --durations=25 test
 
 run: venv
 	$(PY) -m asagao_ros.run_all --params-file params/flower.yaml

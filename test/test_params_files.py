@@ -123,7 +123,11 @@ def test_the_node_loads_it(path, name, ros_env, client, tmp_path):
             executor.spin_once(timeout_sec=0.1)
         names = sorted(values)
         future = params.get_parameters(names)
-        executor.spin_until_future_complete(future, timeout_sec=10.0)
+        # The services appear when the node object exists; it answers once its constructor
+        # (scene build, a first Numba compile on a fresh clone) is done and it spins.
+        executor.spin_until_future_complete(
+            future, timeout_sec=max(1.0, deadline - time.monotonic()))
+        assert future.done(), f'{name} did not answer get_parameters in {START_TIMEOUT_S} s'
         got = dict(zip(names, (parameter_value_to_python(v) for v in future.result().values)))
         for name in names:
             assert got[name] == pytest.approx(values[name]) if isinstance(values[name], float) \
