@@ -54,10 +54,12 @@ bench: venv
 tradeoff: venv
 	$(PY) bench/tradeoff.py
 
-# The core's short step against NumPy and Warp (a bench-only extra, pinned).
+# The core's short step against NumPy and Warp, and its IPC contact against IPC Toolkit
+# (bench-only extras, pinned).
 bench-peers: venv
 	$(PY) -m pip install -q --disable-pip-version-check -r .ci/requirements-bench.txt
 	$(PY) bench/peers.py
+	$(PY) bench/contact_peers.py
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache
