@@ -18,6 +18,10 @@ Wire format (XCDR1 "plain CDR", little endian, what rmw_fastrtps puts on the wir
 * ``T[]``: uint32 element count, then the elements (each aligned as ``T``'s first
   member; an empty sequence adds no alignment after its count).
 
+This is also the CDR specification's layout, byte for byte what mcap-ros2-support's
+encoder writes for the same Marker (tested), so recordings keep these bytes as they are;
+re-encoding a flower Marker with that pure-Python encoder would cost about 0.6 s.
+
 Padding bytes are written as zeros. rmw_fastrtps leaves them uninitialised (whatever was
 in the heap), so comparisons against ``rclpy.serialization.serialize_message`` must
 ignore the padding bytes; every other byte, and the length, is identical.

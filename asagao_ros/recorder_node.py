@@ -1,8 +1,10 @@
 """asagao_recorder: record topics to an MCAP file as ``ros2 bag record -s mcap`` would.
 
-Subscribes to each topic in the ``topics`` parameter as serialized bytes (no deserialization),
-resolving its type from the ROS graph, and writes the bytes through
-:class:`asagao_ros.recording.Ros2McapWriter`. Stop it with Ctrl-C (SIGINT) or SIGTERM: the file
+Subscribes to each topic in the ``topics`` parameter as serialized bytes, resolving its type
+from the ROS graph, and writes them through :class:`asagao_ros.recording.Ros2McapWriter` as CDR
+the specification has it (:class:`asagao_ros.recording.SpecCdr`: the bytes as received for a
+type whose rclpy CDR is already the spec's, such as the flower Marker; re-encoded otherwise,
+such as every ParameterEvent). Stop it with Ctrl-C (SIGINT) or SIGTERM: the file
 is closed with its summary and the process exits 0. If it is killed with SIGKILL instead, see
 :func:`asagao_ros.recording.recover`.
 
@@ -30,13 +32,6 @@ _DISCOVERY_PERIOD_S = 0.25
 
 # Longest the executor waits before looking at the stop flag again.
 _STOP_CHECK_PERIOD_S = 0.2
-
-
-def _message_class(type_name):
-    """Import the Python class of 'pkg/msg/Type' (needed by create_subscription even raw)."""
-    import importlib
-    package, namespace, name = type_name.split('/')
-    return getattr(importlib.import_module(f'{package}.{namespace}'), name)
 
 
 def _subscription_qos(publishers):
@@ -80,6 +75,7 @@ class AsagaoRecorder(Node):
             self._pending[resolved] = topic
         self._recorded_subscriptions = {}
         self._announced_wait = set()
+        self._encode_failures = set()
         self._discovery_timer = self.create_timer(_DISCOVERY_PERIOD_S, self._discover)
         self._discover()
 
@@ -117,17 +113,33 @@ class AsagaoRecorder(Node):
         type_hash = next((h for h in sorted(hashes) if h.startswith('RIHS')), None)
         channel = self._writer.add_topic(topic, type_name, qos=offered, type_hash=type_hash)
         qos = _subscription_qos(publishers)
+        try:
+            cdr = recording.spec_cdr(type_name)
+        except LookupError as err:
+            # No .msg for the encoder: the bytes go in as received (rclpy reads them).
+            self.get_logger().warning(f'{topic}: recording the bytes as received ({err})')
+            cdr = None
         self._recorded_subscriptions[topic] = self.create_subscription(
-            _message_class(type_name), topic,
-            lambda data, channel=channel: self._on_message(channel, data),
+            recording.message_class(type_name), topic,
+            lambda data, channel=channel, cdr=cdr: self._on_message(channel, cdr, data),
             qos, raw=True)
         self.get_logger().info(
             f'recording {topic} [{type_name}] ({qos.reliability.name.lower()}, '
             f'{qos.durability.name.lower()})')
 
-    def _on_message(self, channel, data):
+    def _on_message(self, channel, cdr, data):
         # Receive time on the node clock, as rosbag2 stamps recv_timestamp.
-        self._writer.write(channel, data, log_time_ns=self.get_clock().now().nanoseconds)
+        now_ns = self.get_clock().now().nanoseconds
+        if cdr is not None:
+            try:
+                data = cdr.normalize(data)
+            except Exception as err:  # one odd message must not stop the recording
+                if cdr.type_name not in self._encode_failures:
+                    self._encode_failures.add(cdr.type_name)
+                    self.get_logger().warning(
+                        f'{cdr.type_name}: recording the bytes as received, re-encoding '
+                        f'failed: {err}')
+        self._writer.write(channel, data, log_time_ns=now_ns)
 
     def close_recording(self):
         """Write the summary and close the file (safe to call more than once)."""

@@ -12,8 +12,20 @@ The files this module writes open in Foxglove and in ``ros2 bag info/play`` (ros
 * at :meth:`Ros2McapWriter.close`, a metadata record named ``rosbag2`` whose single key
   ``serialized_metadata`` holds the bag's metadata (rosbag2 metadata version 9) as YAML.
 
-Nothing here imports rclpy: the payloads are CDR bytes already serialized by whoever calls
+The writer imports no rclpy: the payloads are CDR bytes already serialized by whoever calls
 :meth:`Ros2McapWriter.write`, and ``.msg`` files are read from each package's ``share`` directory.
+
+CDR as the specification has it
+-------------------------------
+rclpy's serializer (rmw_fastrtps, Fast CDR 2.2.5) counts alignment padding before the
+elements of an *empty* sequence of 8-byte primitives (``int64[]``, ``float64[]``, ...) into the
+message size although it writes none, so such a payload ends in garbage bytes; spec-following
+readers (Foxglove's ``@foxglove/cdr``, ``rosbags``) reject it ("CDR message size mismatch").
+Every ``rcl_interfaces/ParameterValue`` has two such sequences. :class:`SpecCdr` gives the
+spec's bytes per type: a type whose layout cannot hit the case is passed through untouched
+(decided once from its field types; a flower Marker costs nothing), any other message is read
+with rclpy and written again with mcap-ros2-support's encoder, which follows the spec.
+Only :class:`SpecCdr` needs rclpy, and imports it when used.
 
 Recovering a recording that was killed
 --------------------------------------
@@ -29,6 +41,7 @@ indexed (seeking) reader cannot use it. Every *completed* chunk is intact, thoug
 Only the messages of the last, unfinished chunk are lost; choose a smaller ``chunk_size`` (the
 recorder's ``chunk_size_bytes`` parameter) to lose less, at some cost in compression ratio.
 """
+import array
 import functools
 import io
 import json
@@ -49,14 +62,17 @@ from mcap.writer import CompressionType, IndexType, Writer, __version__ as _MCAP
 __all__ = [
     'DEFAULT_CHUNK_SIZE',
     'Ros2McapWriter',
+    'SpecCdr',
     'UnwritablePathError',
     'check_writable',
     'default_output_path',
     'iter_records_until_error',
+    'message_class',
     'message_definition',
     'offered_qos_profiles_yaml',
     'read_messages',
     'recover',
+    'spec_cdr',
     'type_description_hash',
 ]
 
@@ -315,6 +331,171 @@ def _stamp_ns(data: bytes) -> Optional[int]:
     if (sec == 0 and nanosec == 0) or sec < 0 or nanosec >= 1_000_000_000:
         return None
     return sec * 1_000_000_000 + nanosec
+
+
+# --------------------------------------------------------------------------------------------
+# CDR as the specification has it (see the module docstring)
+# --------------------------------------------------------------------------------------------
+
+# Size (= alignment) in bytes of each rosidl_parser BasicType.
+_BASIC_SIZES = {
+    'boolean': 1, 'octet': 1, 'char': 1, 'int8': 1, 'uint8': 1,
+    'int16': 2, 'uint16': 2, 'short': 2, 'unsigned short': 2,
+    'int32': 4, 'uint32': 4, 'long': 4, 'unsigned long': 4, 'float': 4,
+    'int64': 8, 'uint64': 8, 'long long': 8, 'unsigned long long': 8, 'double': 8,
+}
+
+
+class _UnknownLayout(Exception):
+    """A field type the layout check does not know: treat the type as needing re-encoding."""
+
+
+def message_class(type_name: str) -> type:
+    """The rclpy message class of 'pkg/msg/Type' (imports ``pkg.msg``)."""
+    import importlib
+    package, namespace, name = _split_type(type_name)
+    return getattr(importlib.import_module(f'{package}.{namespace}'), name)
+
+
+# The body offset is tracked as "offset = residue (mod modulus)", modulus 1, 2, 4 or 8: after
+# a string or a sequence it is only known as far as the alignment guarantees.
+def _aligned(state: Tuple[int, int], size: int) -> Tuple[int, int]:
+    modulus, residue = state
+    if modulus < size:
+        return size, 0
+    return modulus, (residue + (-residue) % size) % modulus
+
+
+def _advanced(state: Tuple[int, int], count: int) -> Tuple[int, int]:
+    modulus, residue = state
+    return modulus, (residue + count) % modulus
+
+
+def _either(a: Tuple[int, int], b: Tuple[int, int]) -> Tuple[int, int]:
+    """What is known of the offset if it is ``a`` or ``b``."""
+    modulus = min(a[0], b[0])
+    while a[1] % modulus != b[1] % modulus:
+        modulus //= 2
+    return modulus, a[1] % modulus
+
+
+def _max_alignment(slot: Any) -> int:
+    from rosidl_parser import definition as d
+    if isinstance(slot, d.BasicType):
+        if slot.typename not in _BASIC_SIZES:
+            raise _UnknownLayout(slot.typename)
+        return _BASIC_SIZES[slot.typename]
+    if isinstance(slot, (d.AbstractGenericString, d.AbstractSequence)):
+        return 4 if isinstance(slot, d.AbstractGenericString) \
+            else max(4, _max_alignment(slot.value_type))
+    if isinstance(slot, d.Array):
+        return _max_alignment(slot.value_type)
+    if isinstance(slot, d.NamespacedType):
+        cls = message_class('/'.join(slot.namespaces + [slot.name]))
+        return max([_max_alignment(s) for s in cls.SLOT_TYPES] or [1])
+    raise _UnknownLayout(type(slot).__name__)
+
+
+def _walk(slot: Any, state: Tuple[int, int]) -> Tuple[int, int]:
+    """The offset state after ``slot``; raises _UnknownLayout where Fast CDR may differ."""
+    from rosidl_parser import definition as d
+    if isinstance(slot, d.BasicType):
+        size = _max_alignment(slot)
+        return _advanced(_aligned(state, size), size)
+    if isinstance(slot, d.AbstractGenericString):
+        return 1, 0                                     # uint32 length + bytes: unknown
+    if isinstance(slot, d.NamespacedType):
+        cls = message_class('/'.join(slot.namespaces + [slot.name]))
+        if not cls.SLOT_TYPES:                          # an empty .msg is one uint8 on the wire
+            return _advanced(state, 1)
+        for member in cls.SLOT_TYPES:
+            state = _walk(member, state)
+        return state
+    if isinstance(slot, d.Array):
+        for _ in range(slot.size):
+            state = _walk(slot.value_type, state)
+        return state
+    if isinstance(slot, d.AbstractSequence):
+        after_count = _advanced(_aligned(state, 4), 4)
+        element = _max_alignment(slot.value_type)
+        # The one case: elements that align to 8 right after a count that may not be 8-aligned.
+        # Fast CDR then sizes an empty sequence with padding the spec (and its data) lacks.
+        # Checked for message elements too, although only primitives were seen to do it.
+        if element >= 8 and not (after_count[0] == 8 and after_count[1] == 0):
+            raise _UnknownLayout('8-byte elements after a count not 8-aligned')
+        _walk(slot.value_type, (1, 0))                  # nothing inside an element either
+        if isinstance(slot.value_type, d.BasicType):
+            return _either(after_count, (element, 0))     # empty, or ends on an element
+        return 1, 0
+    raise _UnknownLayout(type(slot).__name__)
+
+
+def _rclpy_is_spec(cls: type) -> bool:
+    """True if rclpy's CDR of every ``cls`` message is the spec's (up to padding values)."""
+    state = (8, 0)
+    try:
+        for slot in cls.SLOT_TYPES:
+            state = _walk(slot, state)
+    except _UnknownLayout:
+        return False
+    return True
+
+
+def _plain(value: Any) -> Any:
+    """An rclpy message as nested dicts and lists, in the forms mcap-ros2-support writes."""
+    fields = getattr(type(value), 'get_fields_and_field_types', None)
+    if fields is not None:
+        return {name: _plain(getattr(value, name)) for name in fields()}
+    if isinstance(value, list):
+        if value and isinstance(value[0], bytes):       # byte[]: a list of 1-byte bytes
+            return b''.join(value)
+        return [_plain(item) for item in value]
+    if isinstance(value, bytes) and len(value) == 1:    # a byte field: rclpy's bytes([b])
+        return value[0]
+    if isinstance(value, array.array):                  # T[] of numbers: written as it is
+        return value
+    tolist = getattr(value, 'tolist', None)             # T[N] is a numpy array in rclpy
+    return tolist() if tolist is not None else value
+
+
+class SpecCdr:
+    """Serializes messages of one ROS 2 type as CDR the specification has it.
+
+    ``type_name`` is 'pkg/msg/Type'; ``cls`` its rclpy class (imported if not given). The
+    schema text for the encoder comes from :func:`message_definition`, the same text the
+    recording stores, found in a full ROS install and in a virtualenv of ROS wheels alike.
+    """
+
+    def __init__(self, type_name: str, cls: Optional[type] = None):
+        self.type_name = '/'.join(_split_type(type_name))
+        self.cls = cls if cls is not None else message_class(self.type_name)
+        #: True when rclpy's bytes are already the spec's, so they pass through untouched.
+        self.passthrough = _rclpy_is_spec(self.cls)
+        self._encode = None
+        if not self.passthrough:
+            from mcap_ros2._dynamic import serialize_dynamic  # mcap-ros2-support's encoder
+            encoders = serialize_dynamic(self.type_name, message_definition(self.type_name))
+            self._encode = encoders[self.type_name]
+
+    def serialize(self, message: Any) -> bytes:
+        """Spec CDR bytes (with the encapsulation header) of an rclpy ``message``."""
+        if self.passthrough:
+            from rclpy.serialization import serialize_message
+            return serialize_message(message)
+        return self._encode(_plain(message))
+
+    def normalize(self, data: bytes) -> bytes:
+        """Spec CDR bytes of a payload rclpy wrote (or any payload rclpy reads)."""
+        if self.passthrough:
+            return data
+        from rclpy.serialization import deserialize_message
+        return self._encode(_plain(deserialize_message(bytes(data), self.cls)))
+
+
+@functools.lru_cache(maxsize=None)
+def spec_cdr(type_name: str) -> SpecCdr:
+    """The (cached) :class:`SpecCdr` of ``type_name`` ('pkg/msg/Type')."""
+    return SpecCdr(type_name)
 
 
 # --------------------------------------------------------------------------------------------

@@ -447,7 +447,10 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
     if max_short_steps is not None and int(max_short_steps) < 1:
         raise ValueError(f'max short steps must be >= 1, got {max_short_steps!r}')
     stop = stop or (lambda: False)
-    from rclpy.serialization import serialize_message
+    # Spec CDR for the rclpy-built messages (rclpy's own bytes of a ParameterEvent are not;
+    # see asagao_ros.recording.SpecCdr). The Marker bytes of encode_marker already are.
+    cdr = {topic: recording.spec_cdr(type_name) for topic, type_name, _ in TOPICS
+           if topic != FLOWER_TOPIC}
 
     sim = Simulation(cfg)
     build_s = time.perf_counter() - wall_begin
@@ -462,7 +465,8 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
         if start_ns is None:
             start_ns = time.time_ns()
         event = _parameter_event(values, _split(start_ns))
-        writer.write(channels[PARAMETER_EVENTS_TOPIC], serialize_message(event),
+        writer.write(channels[PARAMETER_EVENTS_TOPIC],
+                     cdr[PARAMETER_EVENTS_TOPIC].serialize(event),
                      log_time_ns=start_ns, publish_time_ns=start_ns)
         bar.show(0, 0.0, 'bloom')
 
@@ -474,7 +478,8 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
                                  on_progress=on_progress, penetrations=penetrations):
             writer.write(channels[FLOWER_TOPIC], frame.marker,
                          log_time_ns=frame.stamp_ns, publish_time_ns=frame.stamp_ns)
-            writer.write(channels[DIAGNOSTICS_TOPIC], serialize_message(frame.diagnostics),
+            writer.write(channels[DIAGNOSTICS_TOPIC],
+                         cdr[DIAGNOSTICS_TOPIC].serialize(frame.diagnostics),
                          log_time_ns=frame.stamp_ns, publish_time_ns=frame.stamp_ns)
             # Each frame is its own chunk on disk at once (a frame is ~0.3 MB, so zstd still
             # has plenty to work with): a render killed with SIGKILL loses no finished frame.

@@ -195,6 +195,23 @@ def test_nonzero_pose_stamp_lifetime_and_flags_encode_like_serialize_message():
     _assert_same_wire_as_rclpy(ours, msg)
 
 
+@pytest.mark.parametrize('frame_id', ['', 'a', 'ab', 'abc', 'アサガオ'])
+@pytest.mark.parametrize('point_count', [0, 1, 7500])
+def test_bytes_are_mcap_ros2_supports_spec_cdr_exactly(frame_id, point_count):
+    # The spec's CDR as a library writes it (also zero padding): byte for byte the same,
+    # so the recorder may pass the node's Marker through untouched (recording.SpecCdr).
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from asagao_ros.recording import _plain, message_definition
+    name = 'visualization_msgs/msg/Marker'
+    encode = serialize_dynamic(name, message_definition(name))[name]
+    rng = np.random.default_rng(point_count)
+    ours, msg = _both(**_kwargs(frame_id=frame_id, ns=frame_id * 2,
+                                points=rng.normal(size=(point_count, 3)),
+                                colors=rng.random((point_count, 4))))
+    assert ours == encode(_plain(msg))
+
+
 def test_default_options_are_an_identity_pose_triangle_list_add():
     msg = build_marker_message(**_kwargs())
     assert msg.type == TRIANGLE_LIST == 11 and msg.action == 0
