@@ -18,19 +18,24 @@ else
 REQS := .ci/requirements.txt .ci/requirements-ros.txt
 VENV_FLAGS :=
 endif
-STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py | sha1sum | cut -c1-12)
+STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py setup.cfg | sha1sum | cut -c1-12)
 
 .PHONY: venv test run bench bench-peers tradeoff clean
 
 venv: $(STAMP)
 
-# A rerun reuses the virtualenv; it is rebuilt only when the pins change.
-$(STAMP): $(REQS) setup.py
+# A rerun reuses the virtualenv; it is rebuilt only when the pins or the package's set-up
+# (setup.py, setup.cfg: its console scripts) change.
+$(STAMP): $(REQS) setup.py setup.cfg
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV_FLAGS) $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check $(addprefix -r ,$(REQS))
-	@# The working tree itself goes on the virtualenv's path (a .pth file): no build step,
-	@# and every `python -m asagao_ros.<module>` a test or `make run` starts finds it.
-	$(PY) -c "import site, sys; open(site.getsitepackages()[0] + '/asagao_ros-src.pth', 'w').write(sys.argv[1] + '\n')" "$(CURDIR)"
+	@# The working tree itself, installed editable (PEP 660, with the pinned wheel and no
+	@# download): code edits need no reinstall, and setup.py's console scripts asagao_sim,
+	@# asagao_recorder, asagao_render land in $(VENV)/bin. --use-pep517 because the legacy
+	@# `setup.py develop` would put them where setup.cfg sends colcon's (lib/asagao_ros).
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation --use-pep517 -e .
+	@# The .pth file of earlier set-ups is replaced by the editable install.
+	rm -f "$$($(PY) -c 'import site; print(site.getsitepackages()[0])')/asagao_ros-src.pth"
 	rm -f $(VENV)/.installed-* && touch $@
 
 test: venv
