@@ -17,9 +17,9 @@ import time
 import pytest
 import yaml
 from mcap.reader import make_reader
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 
-from asagao_ros import diagnostics, render
+from asagao_ros import diagnostics, recording, render
 from asagao_ros.core import clock
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -140,9 +140,9 @@ def test_every_message_decodes(pillar):
     for schema, channel, message in messages:
         cls = _message_class(schema.name)
         msg = deserialize_message(message.data, cls)
-        # Serialised again it has the same length and decodes to the same message (the
-        # bytes may differ only in alignment padding, which rmw leaves uninitialised).
-        again = serialize_message(msg)
+        # Encoded again as the recording encodes (spec CDR) it has the same length and
+        # decodes to the same message (bytes may differ only in alignment padding).
+        again = recording.spec_cdr(schema.name).serialize(msg)
         assert len(again) == len(message.data), channel.topic
         assert deserialize_message(again, cls) == msg, channel.topic
 
