@@ -195,3 +195,29 @@ def test_broad_phase_misses_no_overlapping_box_pair_on_random_meshes():
                    and overlap(edges[a], edges[b])}
         assert set(map(tuple, pt)) == want_pt
         assert {tuple(sorted(p)) for p in ee} == want_ee and len(ee) == len(want_ee)
+
+
+def test_sparse_solve_matches_a_dense_solve_and_refuses_an_indefinite_matrix():
+    """The flower's linear solve (SuperLU, symmetric mode): the CSC built from duplicated
+    triplets is the summed matrix, its solution is the dense one, and a matrix with one
+    negative eigenvalue is reported as not positive definite, at any shift below it."""
+    rng = np.random.default_rng(3)
+    n = 60
+    q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    eig = np.linspace(1.0, 50.0, n)
+    eig[7] = -2.0
+    dense = (q * eig) @ q.T
+    dense = 0.5 * (dense + dense.T)
+    rows, cols = np.nonzero(np.ones((n, n)))
+    # Each entry split into two duplicates, in scrambled order.
+    order = rng.permutation(2 * rows.size)
+    r = np.r_[rows, rows][order]
+    c = np.r_[cols, cols][order]
+    v = np.r_[0.25 * dense[rows, cols], 0.75 * dense[rows, cols]][order]
+    indptr, indices, data, diag = newton._csc(n, r, c, v)
+    assert np.all(np.diff(indptr) == n) and np.all(np.diff(indices.reshape(n, n), axis=1) > 0)
+    rhs = rng.normal(size=n)
+    assert newton._sparse_spd_solve(n, indptr, indices, data, diag, 1.9, rhs) is None
+    p = newton._sparse_spd_solve(n, indptr, indices, data, diag, 2.5, rhs)
+    assert p is not None
+    np.testing.assert_allclose(p, np.linalg.solve(dense + 2.5 * np.eye(n), rhs), rtol=1e-9)

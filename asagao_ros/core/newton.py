@@ -10,17 +10,19 @@ at a stationary point of the potential
 over the free nodes' positions. This module finds it by Newton's method:
 
 - Hessian: the exact one (springs, contact pairs and cell tets, the barriers' curvature
-  by central differences of their exact gradients), shifted by mu I [N/m] where it is
-  not positive definite (mu grows 10x until the Cholesky factor exists) and where a step
-  had to be cut short (so a soft bending mode does not throw a step into contact).
-  Projecting each spring or pair to PSD instead (the usual recipe) was measured here to
-  drop the curvature that makes Newton quadratic: 0.8 convergence rate per iteration
-  on the curling pillar against a few iterations to 1e-10 N unprojected.
+  by central differences of their exact gradients). Where it is not positive definite,
+  first the barrier blocks are projected to PSD (their b' times distance-Hessian part
+  is what goes negative: -300 N/m measured on a folding cell, against -0.1 N/m from the
+  springs), then the matrix is shifted by mu I [N/m] (mu grows 10x until the factor
+  exists); mu also grows where the line search had to cut a step (a soft bending mode
+  thrown up an energy wall). Projecting each spring too (the usual recipe) was
+  measured here to drop the curvature that makes Newton quadratic: 0.8 convergence rate
+  per iteration on the curling pillar against a few iterations to 1e-10 N unprojected.
 - Linear solve: the free nodes are numbered by reverse Cuthill-McKee, which puts every
-  spring and cell in a narrow band; the band is factored by LAPACK's banded Cholesky.
-  Contact pairs that join nodes far apart in that order enter the factor by their
-  diagonal blocks only, and preconditioned conjugate gradients on the full matrix finish
-  the solve (the difference is of low rank: a few iterations).
+  spring and cell in a narrow band, factored by LAPACK's banded Cholesky. Contacts that
+  join nodes far apart in that order (a petal curled onto itself) widen the band of a
+  small system (a pillar); a larger one (the flower) is then factored as a sparse matrix
+  by SuperLU in symmetric mode (L D L^T, whose pivots show whether it is definite).
 - Line search: the step is cut by continuous collision detection (no iterate ever
   crosses), then halved until the energy decreases (Armijo); a tet whose volume would
   change sign has infinite energy, so no iterate inverts a cell either.
@@ -39,6 +41,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 from numba import njit
+import scipy.sparse
+import scipy.sparse.linalg
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
@@ -50,9 +54,9 @@ ARMIJO_C = 1e-4
 # length, lowered 10x after a full step, 0 below its floor.
 MU_FLOOR = 1e-2
 MU_CEILING = 1e6
-# Inexact Newton: the direction needs no more digits than the step will keep.
-PCG_RELATIVE_TOLERANCE = 1e-3
-PCG_MAX_ITERATIONS = 50
+# A system this small (DOFs) widens its band to hold every contact; a larger one with
+# contacts outside the band is factored as a sparse matrix instead.
+BAND_WIDEN_MAX_DOF = 600
 
 
 @dataclass
@@ -117,7 +121,7 @@ class NewtonReport:
     contacts: int
     closest_m: float
     smallest_volume_ratio: float
-    linear_iterations: int
+    factorizations: int
     ccd_cuts: int
     wall_s: float
     last_move_m: float = 0.0
@@ -281,6 +285,18 @@ def _volume_barrier_hessian(x, a, b, c, d, volume0, activation, scale, out):
 
 
 @njit(cache=True)
+def _project_terms(term_blocks, count):
+    """Each 12 x 12 barrier block -> its PSD projection (negative eigenvalues to 0)."""
+    for t in range(count):
+        w, v = np.linalg.eigh(term_blocks[t])
+        if w[0] >= 0.0:
+            continue
+        for m in range(12):
+            w[m] = max(w[m], 0.0)
+        term_blocks[t, :, :] = (v * w) @ v.T
+
+
+@njit(cache=True)
 def _floor_terms(x, free_nodes, floor_z, d_hat, kappa, grad, diag, want):
     """The base plane z = floor_z as a barrier on free nodes: energy [J]; z-gradient and
     z-curvature [N/m] into ``grad`` / ``diag`` [node_count]."""
@@ -322,13 +338,10 @@ def _add_block(ab, rank, a, b, block, sign, transpose):
 
 @njit(cache=True)
 def _assemble(ab, rank, spring_i, spring_j, blocks, term_nodes, term_blocks, term_count,
-              floor_diag, mu, out_of_band):
+              floor_diag, mu):
     """The band [bw + 1, dof] (LAPACK lower storage) of the Hessian plus mu I: spring
-    blocks, then the 12 x 12 terms of contacts and cells. A term whose nodes lie farther
-    apart than the band enters by its diagonal blocks only and is flagged in
-    ``out_of_band`` (conjugate gradients add the rest)."""
+    blocks, then the 12 x 12 terms of contacts and cells (all within the band)."""
     ab[:, :] = 0.0
-    bw = ab.shape[0] - 1
     for s in range(spring_i.shape[0]):
         i = spring_i[s]
         j = spring_j[s]
@@ -341,18 +354,8 @@ def _assemble(ab, rank, spring_i, spring_j, blocks, term_nodes, term_blocks, ter
                 _add_block(ab, rank, j, i, blocks[s], -1.0, True)
     block = np.empty((3, 3))
     for t in range(term_count):
-        far = False
         for k in range(4):
-            for m in range(k + 1, 4):
-                rk = rank[term_nodes[t, k]]
-                rm = rank[term_nodes[t, m]]
-                if rk >= 0 and rm >= 0 and 3 * abs(rk - rm) + 2 > bw:
-                    far = True
-        out_of_band[t] = far
-        for k in range(4):
-            for m in range(4):
-                if m < k or (far and m != k):
-                    continue
+            for m in range(k, 4):
                 nk = term_nodes[t, k]
                 nm = term_nodes[t, m]
                 if rank[nk] < 0 or rank[nm] < 0:
@@ -374,40 +377,107 @@ def _assemble(ab, rank, spring_i, spring_j, blocks, term_nodes, term_blocks, ter
 
 
 @njit(cache=True)
-def _band_matvec(ab, v, out):
-    """out = A v for the symmetric band A in lower storage."""
-    n = v.shape[0]
-    out[:] = 0.0
-    for j in range(n):
-        out[j] += ab[0, j] * v[j]
-        for d in range(1, ab.shape[0]):
-            i = j + d
-            if i >= n:
-                break
-            a = ab[d, j]
-            out[i] += a * v[j]
-            out[j] += a * v[i]
+def _triplets(rank, spring_i, spring_j, blocks, term_nodes, term_blocks, term_count,
+              floor_diag):
+    """The Hessian [N/m] as (row, column, value) triplets in band-order DOFs, both
+    triangles, duplicates not summed; every diagonal entry is present."""
+    n_nodes = rank.shape[0]
+    cap = 36 * spring_i.shape[0] + 144 * term_count + 3 * n_nodes
+    rows = np.empty(cap, np.int64)
+    cols = np.empty(cap, np.int64)
+    vals = np.empty(cap)
+    k = 0
+    for s in range(spring_i.shape[0]):
+        ri = rank[spring_i[s]]
+        rj = rank[spring_j[s]]
+        for case in range(4):
+            p = ri if case == 0 or case == 2 else rj
+            q = ri if case == 0 or case == 3 else rj
+            sign = 1.0 if case < 2 else -1.0
+            if p < 0 or q < 0:
+                continue
+            for r in range(3):
+                for c in range(3):
+                    rows[k] = 3 * p + r
+                    cols[k] = 3 * q + c
+                    vals[k] = sign * blocks[s, r, c]
+                    k += 1
+    for t in range(term_count):
+        for a in range(4):
+            p = rank[term_nodes[t, a]]
+            if p < 0:
+                continue
+            for b in range(4):
+                q = rank[term_nodes[t, b]]
+                if q < 0:
+                    continue
+                for r in range(3):
+                    for c in range(3):
+                        rows[k] = 3 * p + r
+                        cols[k] = 3 * q + c
+                        vals[k] = term_blocks[t, 3 * a + r, 3 * b + c]
+                        k += 1
+    for i in range(n_nodes):
+        p = rank[i]
+        if p < 0:
+            continue
+        for r in range(3):
+            rows[k] = 3 * p + r
+            cols[k] = 3 * p + r
+            vals[k] = floor_diag[i] if r == 2 else 0.0
+            k += 1
+    return rows[:k], cols[:k], vals[:k]
 
 
 @njit(cache=True)
-def _far_matvec(rank, term_nodes, term_blocks, out_of_band, v, out):
-    """out += the off-diagonal blocks of the out-of-band terms times v."""
-    for t in range(out_of_band.shape[0]):
-        if not out_of_band[t]:
-            continue
-        for k in range(4):
-            rk = rank[term_nodes[t, k]]
-            if rk < 0:
+def _csc(n, rows, cols, vals):
+    """Compressed sparse columns (sorted rows, duplicates summed) of n x n triplets, and
+    the position of each diagonal entry in ``data`` (a shift is data[diag] += mu).
+    Two counting sorts, by row and then stably by column, leave every column's rows in
+    order, so duplicates are neighbours: O(entries), no comparison sort."""
+    m = rows.shape[0]
+    by_row = np.zeros(n + 1, np.int64)
+    for k in range(m):
+        by_row[rows[k] + 1] += 1
+    for i in range(n):
+        by_row[i + 1] += by_row[i]
+    order = np.empty(m, np.int64)
+    fill = by_row[:-1].copy()
+    for k in range(m):
+        order[fill[rows[k]]] = k
+        fill[rows[k]] += 1
+    by_col = np.zeros(n + 1, np.int64)
+    for k in range(m):
+        by_col[cols[k] + 1] += 1
+    for j in range(n):
+        by_col[j + 1] += by_col[j]
+    sorted_rows = np.empty(m, np.int64)
+    sorted_vals = np.empty(m)
+    fill = by_col[:-1].copy()
+    for q in range(m):
+        k = order[q]
+        at = fill[cols[k]]
+        sorted_rows[at] = rows[k]
+        sorted_vals[at] = vals[k]
+        fill[cols[k]] += 1
+    indptr = np.zeros(n + 1, np.int64)
+    indices = np.empty(m, np.int64)
+    data = np.empty(m)
+    diag = -np.ones(n, np.int64)
+    out = 0
+    for j in range(n):
+        for k in range(by_col[j], by_col[j + 1]):
+            r = sorted_rows[k]
+            if out > indptr[j] and indices[out - 1] == r:
+                data[out - 1] += sorted_vals[k]
                 continue
-            for m in range(4):
-                rm = rank[term_nodes[t, m]]
-                if m == k or rm < 0:
-                    continue
-                for r in range(3):
-                    acc = 0.0
-                    for c in range(3):
-                        acc += term_blocks[t, 3 * k + r, 3 * m + c] * v[3 * rm + c]
-                    out[3 * rk + r] += acc
+            indices[out] = r
+            data[out] = sorted_vals[k]
+            if r == j:
+                diag[j] = out
+            out += 1
+        indptr[j + 1] = out
+    return indptr, indices[:out], data[:out], diag
 
 
 @njit(cache=True)
@@ -529,69 +599,69 @@ class _Energy:
 
     def newton_direction(self, terms, mu, rhs):
         """Solve (H + mu I) p = rhs [DOF, band order] for the smallest shift mu' >= mu
-        [N/m] (10x steps from MU_FLOOR) that makes the matrix positive definite.
-        Returns (p, mu', CG iterations)."""
+        [N/m] (10x steps from MU_FLOOR) that makes the matrix positive definite, with
+        the barrier blocks projected to PSD once the exact matrix is found indefinite.
+        Returns (p, mu', factorizations)."""
         problem = self.p
         n = problem.dof_count
-        bandwidth = _term_bandwidth(problem.node_rank, terms.term_nodes, terms.term_count)
-        # Widen the band for far contacts in a small system (a pillar); in a large one
-        # a wider band costs n bw^2 and PCG handles them instead.
-        if bandwidth > problem.bandwidth and n <= 600:
-            width = min(bandwidth, n - 1)
-        else:
-            width = problem.bandwidth
-        ab = np.empty((width + 1, n))
-        far = np.zeros(terms.term_count, np.bool_)
+        needed = _term_bandwidth(problem.node_rank, terms.term_nodes, terms.term_count)
+        band = needed <= problem.bandwidth or n <= BAND_WIDEN_MAX_DOF
+        width = min(max(needed, problem.bandwidth), n - 1)
+        term_blocks = terms.term_blocks
+        factorizations = 0
+        matrix = None
         while True:
-            _assemble(ab, problem.node_rank, self.si, self.sj, self.blocks, terms.term_nodes,
-                      terms.term_blocks, terms.term_count, terms.floor_diag, mu, far)
-            try:
-                factor = scipy.linalg.cholesky_banded(ab, lower=True, check_finite=False)
-            except np.linalg.LinAlgError:
-                mu = min(MU_CEILING, max(MU_FLOOR, 10.0 * mu))
-                if mu >= MU_CEILING:
-                    raise
+            factorizations += 1
+            if band:
+                ab = np.empty((width + 1, n))
+                _assemble(ab, problem.node_rank, self.si, self.sj, self.blocks,
+                          terms.term_nodes, term_blocks, terms.term_count, terms.floor_diag,
+                          mu)
+                try:
+                    factor = scipy.linalg.cholesky_banded(ab, lower=True, check_finite=False)
+                    return (scipy.linalg.cho_solve_banded((factor, True), rhs,
+                                                          check_finite=False),
+                            mu, factorizations)
+                except np.linalg.LinAlgError:
+                    pass
+            else:
+                if matrix is None:
+                    matrix = _csc(n, *_triplets(problem.node_rank, self.si, self.sj,
+                                                self.blocks, terms.term_nodes, term_blocks,
+                                                terms.term_count, terms.floor_diag))
+                p = _sparse_spd_solve(n, *matrix, mu, rhs)
+                if p is not None:
+                    return p, mu, factorizations
+            # Indefinite: first drop the barriers' negative curvature (b' times the
+            # distance or volume Hessian: -300 N/m measured on a folding cell, where the
+            # springs' own was -0.1 N/m), then shift.
+            if term_blocks is terms.term_blocks and terms.term_count:
+                term_blocks = term_blocks.copy()
+                _project_terms(term_blocks, terms.term_count)
+                matrix = None
                 continue
-            p = scipy.linalg.cho_solve_banded((factor, True), rhs, check_finite=False)
-            if not far.any():
-                return p, mu, 0
-            p, cg, positive = self._pcg(ab, factor, far, terms, rhs, p)
-            if positive:
-                return p, mu, cg
             mu = min(MU_CEILING, max(MU_FLOOR, 10.0 * mu))
+            if mu >= MU_CEILING:
+                raise np.linalg.LinAlgError('the rest-state Hessian stayed indefinite up to '
+                                            f'a shift of {MU_CEILING} N/m')
 
-    def _pcg(self, ab, factor, far, terms, rhs, p):
-        """Preconditioned CG on the full matrix (far terms whole), the factored band (far
-        terms by their diagonal blocks) as preconditioner, from its solution ``p``.
-        Returns (p, iterations, False if a direction of non-positive curvature showed)."""
-        rank = self.p.node_rank
 
-        def apply(v):
-            out = np.empty_like(v)
-            _band_matvec(ab, v, out)
-            _far_matvec(rank, terms.term_nodes, terms.term_blocks, far, v, out)
-            return out
-
-        r = rhs - apply(p)
-        z = scipy.linalg.cho_solve_banded((factor, True), r, check_finite=False)
-        d = z.copy()
-        rz = float(r @ z)
-        goal = PCG_RELATIVE_TOLERANCE * float(np.linalg.norm(rhs))
-        for k in range(PCG_MAX_ITERATIONS):
-            if math.sqrt(float(r @ r)) <= goal:
-                return p, k, True
-            q = apply(d)
-            curvature = float(d @ q)
-            if curvature <= 0.0:
-                return p, k, False
-            step = rz / curvature
-            p += step * d
-            r -= step * q
-            z = scipy.linalg.cho_solve_banded((factor, True), r, check_finite=False)
-            rz_new = float(r @ z)
-            d = z + (rz_new / rz) * d
-            rz = rz_new
-        return p, PCG_MAX_ITERATIONS, True
+def _sparse_spd_solve(n, indptr, indices, data, diag, mu, rhs):
+    """Solve (A + mu I) p = rhs for the CSC matrix A if it is positive definite, else
+    None. SuperLU in symmetric mode with diagonal pivots is L D L^T (U = D L^T), so by
+    Sylvester's law the matrix is positive definite iff every pivot is positive."""
+    shifted = data.copy()
+    shifted[diag] += mu
+    matrix = scipy.sparse.csc_matrix((shifted, indices, indptr), shape=(n, n))
+    try:
+        lu = scipy.sparse.linalg.splu(matrix, permc_spec='MMD_AT_PLUS_A',
+                                      diag_pivot_thresh=0.0,
+                                      options=dict(SymmetricMode=True))
+    except RuntimeError:  # exactly singular
+        return None
+    if not (np.array_equal(lu.perm_r, lu.perm_c) and np.all(lu.U.diagonal() > 0.0)):
+        return None
+    return lu.solve(rhs)
 
 
 @njit(cache=True)
@@ -645,13 +715,13 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
     dx = np.empty_like(x)
     residual = _gather(terms.grad, rank, g)
     mu = 0.0
-    iterations = linear = cuts = 0
+    iterations = factorizations = cuts = 0
     last_move = 0.0
     stalled = False
     energies = [terms.energy] if record_energy else []
     while residual > residual_tolerance_n and iterations < max_iterations:
-        p, mu, cg = energy.newton_direction(terms, mu, -g)
-        linear += cg
+        p, mu, factored = energy.newton_direction(terms, mu, -g)
+        factorizations += factored
         longest = _scatter(p, rank, dx)
         if longest > max_move_m:
             dx *= max_move_m / longest
@@ -667,7 +737,6 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
             alpha = 1.0
         if alpha < 1.0:
             cuts += 1
-        ccd_alpha = alpha
         while alpha > 1e-12:
             xt = x + alpha * dx
             et = energy.value(xt, pt, ee)
@@ -684,8 +753,9 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
         residual = _gather(terms.grad, rank, g)
         if record_energy:
             energies.append(terms.energy)
-        # The shift relaxes after every full step, and grows where a step had to be cut:
-        # a soft mode thrown into contact or up an energy wall.
+        # The shift relaxes after every full step, and grows where a step had to be cut
+        # (a soft mode thrown into contact or up an energy wall). Growing it only for
+        # energy cuts, not CCD cuts, was measured to stall the flower's 1.5 h step.
         if alpha >= 1.0:
             mu = 0.0 if mu <= MU_FLOOR else mu * 0.1
         elif alpha < 0.5:
@@ -696,6 +766,6 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
         iterations=iterations, converged=residual <= residual_tolerance_n,
         residual_n=float(residual), energy_j=float(terms.energy), contacts=terms.contacts,
         closest_m=float(terms.closest), smallest_volume_ratio=float(terms.smallest_ratio),
-        linear_iterations=linear, ccd_cuts=cuts, wall_s=time.perf_counter() - start,
+        factorizations=factorizations, ccd_cuts=cuts, wall_s=time.perf_counter() - start,
         last_move_m=last_move, stalled=stalled,
         contact_nodes=np.unique(terms.term_nodes[:terms.contacts]), energies_j=energies)
