@@ -341,16 +341,50 @@ def candidate_pairs(x, dx, mesh, free_mask, d_hat):
 
 
 @njit(cache=True)
+def _box_gap(x, nodes, split):
+    """Distance [m] between the bounding boxes of the pair's two sides (``nodes[:split]``
+    and the rest): a lower bound of the pair's distance, for a few flops."""
+    gap2 = 0.0
+    for a in range(3):
+        lo_a = hi_a = x[nodes[0], a]
+        for k in range(1, split):
+            lo_a = min(lo_a, x[nodes[k], a])
+            hi_a = max(hi_a, x[nodes[k], a])
+        lo_b = hi_b = x[nodes[split], a]
+        for k in range(split + 1, 4):
+            lo_b = min(lo_b, x[nodes[k], a])
+            hi_b = max(hi_b, x[nodes[k], a])
+        g = max(0.0, lo_b - hi_a, lo_a - hi_b)
+        gap2 += g * g
+    return math.sqrt(gap2)
+
+
+@njit(cache=True)
 def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach):
     """Rows of ``pairs`` that can come within ``reach`` [m] somewhere on x -> x + dx
-    (their distance minus the ACCD motion bound is below it)."""
+    (their distance minus the ACCD motion bound is below it). Most candidates of a
+    skinned list are far: their box gap settles them before the exact distance."""
     keep = np.zeros(pairs.shape[0], np.bool_)
     nodes = np.empty(4, np.int64)
     weights = np.empty(4)
+    split = 1 if kind == 0 else 2
     for q in range(pairs.shape[0]):
-        d = pair_stencil(x, kind, pairs[q, 0], pairs[q, 1], vertices, edges, triangles,
-                         nodes, weights)
-        keep[q] = d - _pair_motion_bound(dx, nodes, 1 if kind == 0 else 2) < reach
+        first, second = pairs[q, 0], pairs[q, 1]
+        if kind == 0:
+            nodes[0] = vertices[first]
+            nodes[1] = triangles[second, 0]
+            nodes[2] = triangles[second, 1]
+            nodes[3] = triangles[second, 2]
+        else:
+            nodes[0] = edges[first, 0]
+            nodes[1] = edges[first, 1]
+            nodes[2] = edges[second, 0]
+            nodes[3] = edges[second, 1]
+        motion = _pair_motion_bound(dx, nodes, split)
+        if _box_gap(x, nodes, split) - motion >= reach:
+            continue
+        d = pair_stencil(x, kind, first, second, vertices, edges, triangles, nodes, weights)
+        keep[q] = d - motion < reach
     return keep
 
 
