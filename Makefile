@@ -52,6 +52,7 @@ bench: venv
 	$(PY) bench/startup.py
 	$(PY) bench/render.py
 	$(PY) bench/solver_ratio.py --scene pillar
+	$(PY) bench/fig9.py
 	$(PY) bench/tradeoff.py
 	$(PY) bench/live.py
 
