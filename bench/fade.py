@@ -1,6 +1,7 @@
 """Fade a scene for the whole plant time and report every long step.
 
-    python bench/fade.py --scene flower [--gamma-inner 0.7] [--gamma-outer 0.05] [--solver newton] [--json]
+    python bench/fade.py --scene flower [--gamma-inner 0.7] [--gamma-outer 0.05] [--solver newton]
+                         [--residual-tolerance-n 1e-7] [--json]
 
 Prints, per long step: short steps, wall time, penetrations (nodes inside the petal
 material of a part they are not attached to; must be 0), self-intersections (pairs of a
@@ -75,6 +76,8 @@ def main(argv=None):
     parser.add_argument('--end-hours', type=float)
     parser.add_argument('--solver', choices=('dynamics', 'newton', 'quasistatic'),
                         help='how each long step reaches rest (default: the config\'s)')
+    parser.add_argument('--residual-tolerance-n', type=float,
+                        help='newton / quasistatic stopping rule [N] (default: the config\'s)')
     parser.add_argument('--json', action='store_true', help='print only the JSON report')
     args = parser.parse_args(argv)
     # A first, unmeasured construction compiles (or loads) the kernels.
@@ -82,7 +85,9 @@ def main(argv=None):
     start = time.perf_counter()
     result = run(args.scene, gamma_inner=args.gamma_inner, gamma_outer=args.gamma_outer,
                  end_hours=args.end_hours,
-                 overrides={'solver': args.solver} if args.solver else None)
+                 overrides={k: v for k, v in (('solver', args.solver),
+                                              ('residual_tolerance_n',
+                                               args.residual_tolerance_n)) if v is not None})
     result['process_wall_s'] = time.perf_counter() - start
     if args.json:
         json.dump(result, sys.stdout, indent=1)
