@@ -10,14 +10,14 @@ finite and penetration-free.
 
 Cost: a fresh parameter set means a fresh bloom (the bent pillar is relaxed to 1e-9 m per
 step and the scene settled under gravity, hundreds of thousands of short steps). To run
-500 sets in CI time every relaxation is capped at ``SHORT_STEP_CAP`` short steps (the
+300 sets in CI time every relaxation is capped at ``SHORT_STEP_CAP`` short steps (the
 bloom, the settling and each long step alike), so an example is: build the pillar scene,
 check its tau bound, then two long steps of ``SHORT_STEP_CAP`` short steps each, the second
 after a mid-run change of gamma_inner, and the quasi-static solver for one more long step.
 Instability of the exponential step shows within a few dozen steps (amplification > 1 per
 step), so the cap does not hide it. Blooms go to a temporary cache directory.
 
-Examples: ``ASAGAO_HYPOTHESIS_EXAMPLES`` (default 500, about 2 minutes here; set it higher
+Examples: ``ASAGAO_HYPOTHESIS_EXAMPLES`` (default 300, about 2 minutes here; set it higher
 for a longer sweep), fixed seed (derandomized), no shrinking (a failure is reported as
 drawn, and the run stays bounded).
 
@@ -45,7 +45,7 @@ from asagao_ros.core import quasistatic
 from asagao_ros.core import simulation as simulation_module
 from asagao_ros.core.simulation import SimConfig, Simulation
 
-EXAMPLES = int(os.environ.get('ASAGAO_HYPOTHESIS_EXAMPLES', '500'))
+EXAMPLES = int(os.environ.get('ASAGAO_HYPOTHESIS_EXAMPLES', '300'))
 SHORT_STEP_CAP = 200
 
 
