@@ -21,6 +21,12 @@ Examples: ``ASAGAO_HYPOTHESIS_EXAMPLES`` (default 300, about 2 minutes here; set
 for a longer sweep), fixed seed (derandomized), no shrinking (a failure is reported as
 drawn, and the run stays bounded).
 
+The rest-state solver (``solver: newton``) has its own sweep over its knobs (barrier
+distance and stiffness, cell-volume activation and stiffness, tolerance) and the physics
+(spring constants, mass, gravity, gamma_i 0.3-0.95, D): two capped long steps, the second
+after the fastest gamma change, must end with 0 exact crossings and 0 inverted cells,
+converged or not (``EXAMPLES // 10`` draws, about 15 s).
+
 Found by this test and left to the core (the assertion is limited to the contact model's
 domain, :func:`in_the_contact_models_domain`): the dynamics put nodes into the petal when
 a section is shorter than two contact thicknesses (D 100 or 200, or both gammas near 0.95)
@@ -166,6 +172,63 @@ def test_every_parameter_set_runs_finite_and_penetration_free_or_is_refused(
                                    audit=True)
     assert np.all(np.isfinite(sim.positions))
     assert report.crossings == 0
+
+
+NEWTON_EXAMPLES = max(1, EXAMPLES // 10)
+NEWTON_ITERATION_CAP = 60
+
+# The rest-state solver's own knobs over their whole ranges, with the physics it must keep
+# apart: every pillar spring constant, the mass, gravity, gamma_i from where the pillar
+# curls into contact to the maximum, the resolution. The bloom is still made by the short
+# steps (capped), so tau_s is drawn far below any bound: a refusal here would test the
+# dynamics, not Newton. The tolerance spans what a user would ask of a rest state.
+NEWTON_SETS = st.fixed_dictionaries({
+    'gamma_inner': st.one_of(st.just(0.95), st.floats(0.3, 0.95)),
+    'gamma_outer': GAMMA,
+    'k_pillar_along': log_uniform('k_pillar_along'),
+    'k_pillar_across': log_uniform('k_pillar_across'),
+    'k_pillar_diagonal': log_uniform('k_pillar_diagonal'),
+    'node_mass_kg': log_uniform('node_mass_kg'),
+    'gravity_mps2': uniform('gravity_mps2'),
+    'sections': st.one_of(st.integers(2, 40), st.sampled_from((2, 20, 40))),
+    'tau_s': st.just(1e-7),
+    'residual_tolerance_n': st.floats(-9.0, -5.0).map(lambda e: float(10.0 ** e)),
+    'barrier_distance_m': log_uniform('barrier_distance_m'),
+    'barrier_stiffness': log_uniform('barrier_stiffness'),
+    'cell_volume_activation': log_uniform('cell_volume_activation'),
+    'cell_volume_stiffness_pa': log_uniform('cell_volume_stiffness_pa'),
+})
+
+
+@settings(max_examples=NEWTON_EXAMPLES, derandomize=True, deadline=None, database=None,
+          phases=(Phase.explicit, Phase.generate),
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(NEWTON_SETS)
+def test_every_newton_parameter_set_rests_without_crossing_or_inverting_or_is_refused(
+        capped_core, drawn):
+    """solver newton over its whole parameter space: two long steps (the second after
+    the fastest gamma change), each capped at NEWTON_ITERATION_CAP iterations, end
+    finite with 0 exact edge-triangle crossings and 0 inverted cells, whether or not
+    they converged; or the set is refused at construction with the bound named."""
+    cfg = SimConfig(scene='pillar', solver='newton', max_short_steps=NEWTON_ITERATION_CAP,
+                    **drawn)
+    try:
+        sim = Simulation(cfg)
+    except ValueError as err:
+        assert names_a_bound(str(err), drawn), f'refusal names no bound: {err}'
+        return
+    if sim.self_intersections() or sim.inverted_cells():
+        return  # a capped bloom that already crosses: nothing for the solver to keep
+    sim.long_step()
+    assert np.all(np.isfinite(sim.positions))
+    assert sim.self_intersections() == 0 and sim.inverted_cells() == 0
+    try:
+        sim.set_gammas(gamma_inner=0.95 - sim.config.gamma_inner)
+    except ValueError as err:
+        assert 'tau_s' in str(err) or 'largest stable short step' in str(err), str(err)
+    sim.long_step()
+    assert np.all(np.isfinite(sim.positions))
+    assert sim.self_intersections() == 0 and sim.inverted_cells() == 0
 
 
 # ----- explicit edges (full runs, no cap) ------------------------------------------------
