@@ -642,8 +642,10 @@ class _Energy:
                 continue
             mu = min(MU_CEILING, max(MU_FLOOR, 10.0 * mu))
             if mu >= MU_CEILING:
-                raise np.linalg.LinAlgError('the rest-state Hessian stayed indefinite up to '
-                                            f'a shift of {MU_CEILING} N/m')
+                # A numerical failure of the state, reported as the node and the
+                # renderer report a non-finite one.
+                raise FloatingPointError('the rest-state Hessian stayed indefinite up to '
+                                         f'a shift of {MU_CEILING} N/m')
 
 
 def _sparse_spd_solve(n, indptr, indices, data, diag, mu, rhs):
@@ -692,7 +694,8 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
     in one iteration (the direction is scaled down, not clipped per node).
 
     Returns a :class:`NewtonReport`; ``energies_j`` holds E after every iteration when
-    ``record_energy``. Raises FloatingPointError on a non-finite state.
+    ``record_energy``. Raises FloatingPointError on a non-finite state or a Hessian that no shift up to
+    MU_CEILING makes definite.
     """
     start = time.perf_counter()
     energy = _Energy(problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
