@@ -694,8 +694,8 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
     in one iteration (the direction is scaled down, not clipped per node).
 
     Returns a :class:`NewtonReport`; ``energies_j`` holds E after every iteration when
-    ``record_energy``. Raises FloatingPointError on a non-finite state or a Hessian that no shift up to
-    MU_CEILING makes definite.
+    ``record_energy``. Raises FloatingPointError on a non-finite state or a Hessian that
+    no shift up to MU_CEILING makes definite.
     """
     start = time.perf_counter()
     energy = _Energy(problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
