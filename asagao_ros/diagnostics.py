@@ -13,20 +13,23 @@ DIVERGED = 'diverged'
 
 
 def status_values(sim, report, *, state, wall_per_frame_s, realtime_factor,
-                  penetrations=None, extra=()):
+                  penetrations=None, lag_h=0.0, extra=()):
     """Ordered (key, text) pairs of the simulator's state.
 
     ``sim`` is a :class:`asagao_ros.core.Simulation`, ``report`` its last
     :class:`LongStepReport` (or None before the first step). ``penetrations`` is the
     independent count of nodes inside the petal (``Simulation.penetrations()``, costly, so
     the caller decides how often); without it the report's face crossings are shown.
-    ``extra`` is appended as further (key, text) pairs.
+    ``lag_h`` [h] is how far the plant time shown is behind the target plant time (the
+    live node's plant clock; :class:`asagao_ros.core.player.Player.lag_h`), key
+    ``plant_lag_h``. ``extra`` is appended as further (key, text) pairs.
     """
     fi, fo, _ = sim.contraction()
     cfg = sim.config
     return [
         ('state', state),
         ('plant_time_h', f'{sim.plant_time_h:.6g}'),
+        ('plant_lag_h', f'{lag_h:.6g}'),
         ('gamma_inner', f'{cfg.gamma_inner:.6g}'),
         ('gamma_outer', f'{cfg.gamma_outer:.6g}'),
         ('contraction_inner', f'{1.0 - fi:.6g}'),

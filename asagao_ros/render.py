@@ -33,8 +33,9 @@ import threading
 import time
 
 from asagao_ros import diagnostics, recording
-from asagao_ros.core import LongStepReport, Simulation
+from asagao_ros.core import Simulation
 from asagao_ros.core import clock
+from asagao_ros.core.player import Player
 from asagao_ros.core import parameters as table
 from asagao_ros.marker_encoding import encode_marker, fade_colors, triangle_list_points
 
@@ -69,15 +70,12 @@ TOPICS = (
     (PARAMETER_EVENTS_TOPIC, 'rcl_interfaces/msg/ParameterEvent', PARAMETER_EVENTS_QOS),
 )
 
-# A long step runs in slices of short steps, so that a SIGINT is noticed and the progress
-# bar moves while the core grinds through a long step: at most SLICE_SHORT_STEPS, fewer
-# when steps are dear (contacts), aiming at SLICE_WALL_S of wall time per slice. Slicing only
-# re-enters the core's loop: positions, velocities and the collision state carry over (the
-# candidate lists are rebuilt at each entry). While steps are cheap the slices have the fixed
-# size, so a render is reproducible.
-SLICE_SHORT_STEPS = 2000
-SLICE_MIN_STEPS = 10
-SLICE_WALL_S = 0.5
+# A long step runs in slices of short steps (a Player's frames), so that a SIGINT is noticed
+# and the progress bar moves while the core grinds through a long step. The slice is a fixed
+# number of short steps, never a wall-time aim: each entry into the core rebuilds the
+# collision candidate lists, so slices sized by wall time would make two renders differ.
+# 500 flower short steps are about 0.6 s here (1.2 ms each), the longest wait for a SIGINT.
+SLICE_SHORT_STEPS = 500
 
 # Node names a params file may use for the simulator (``ros2 run ... --params-file``).
 _NODE_KEYS = ('/**', 'asagao', '/asagao')
@@ -216,53 +214,6 @@ def _split(stamp):
     return stamp // 1_000_000_000, stamp % 1_000_000_000
 
 
-class _Slicer:
-    """Slice sizes for :func:`_long_step`, from the measured cost of a short step.
-
-    Aims at SLICE_WALL_S a slice, never more than SLICE_SHORT_STEPS nor fewer than
-    SLICE_MIN_STEPS (each entry into the core has a fixed cost, the candidate lists), and
-    changes by at most a factor 4 per slice, so one odd step does not swing it.
-    """
-
-    # The first slice is short: it measures the cost before a long slice is risked.
-    FIRST_STEPS = 100
-
-    def __init__(self):
-        self.steps = self.FIRST_STEPS
-
-    def update(self, report):
-        if report.short_steps > 0 and report.wall_s > 0:
-            wanted = int(SLICE_WALL_S * report.short_steps / report.wall_s)
-            low = max(SLICE_MIN_STEPS, self.steps // 4)
-            high = min(SLICE_SHORT_STEPS, self.steps * 4)
-            self.steps = max(low, min(high, wanted))
-
-
-def _long_step(sim, hours, cap, stop, on_slice, slicer):
-    """One long step of ``hours`` [h], relaxed in slices; a merged LongStepReport."""
-    first = sim.long_step(hours, max_short_steps=min(cap, slicer.steps))
-    slicer.update(first)
-    reports = [first]
-    steps = first.short_steps
-    while not reports[-1].settled and steps < cap and not stop():
-        on_slice(steps)
-        # A long step of no plant time continues the current one with either solver.
-        more = sim.long_step(0.0, max_short_steps=min(slicer.steps, cap - steps))
-        slicer.update(more)
-        reports.append(more)
-        steps += more.short_steps
-        if more.short_steps == 0 or more.stalled:
-            break
-    last = reports[-1]
-    return LongStepReport(
-        hours=sim.plant_time_h, short_steps=steps, settled=last.settled,
-        hit_cap=not last.settled and steps >= cap,
-        contacts=sum(r.contacts for r in reports), crossings=sum(r.crossings for r in reports),
-        base_contacts=sum(r.base_contacts for r in reports), last_move_m=last.last_move_m,
-        wall_s=sum(r.wall_s for r in reports), residual_n=last.residual_n,
-        stalled=last.stalled)
-
-
 def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=None,
                 on_progress=None, penetrations=True):
     """Yield the :class:`Frame` s of the fade of ``sim`` from its bloom to ``end_hours`` [h].
@@ -288,14 +239,19 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
                     ('plant_hours_per_second', f'{rate:.6g}')]
     index = 0
     report = None
-    slicer = _Slicer()
+    # The target is the end of the fade: the player never waits, it only works.
+    player = Player(sim, steps_per_frame=SLICE_SHORT_STEPS, max_short_steps=cap,
+                    end_time_h=end_hours)
+    player.set_target(end_hours)
     while True:
         begin = time.perf_counter()
         if index > 0:
-            hours = min(step_h, end_hours - sim.plant_time_h)
-            report = _long_step(sim, hours, cap, stop, lambda s, i=index: on_progress(i, s),
-                                slicer)
-            if stop() and not report.settled and not report.hit_cap:
+            player.frame()
+            while not player.settled and not stop():
+                on_progress(index, player.report.short_steps)
+                player.frame()
+            report = player.report
+            if not player.settled:
                 return      # interrupted inside this long step: no half-relaxed frame
             remaining -= 1
         finished = remaining <= 0

@@ -1,16 +1,20 @@
 """asagao_sim: the fading flower as a live ROS 2 node.
 
-A thin adapter around :class:`asagao_ros.core.Simulation` (no numerics here). One timer at
-``publish_rate_hz`` makes a frame: plant time advances by the ROS time since the last frame
-times ``plant_hours_per_second`` (while running), the core runs at most one frame's budget
-of short steps toward the new rest state, and the mesh goes out on ``~/flower`` as a
-TRIANGLE_LIST Marker encoded straight to CDR bytes, the state on ``/diagnostics``.
+A thin adapter around :class:`asagao_ros.core.Simulation` (no numerics here), played by
+:class:`asagao_ros.core.player.Player` as ``asagao_render`` plays it. One timer at
+``publish_rate_hz`` makes a frame: the target plant time (the plant clock) advances by the
+ROS time since the last frame times ``plant_hours_per_second`` (while running), the player
+does one frame's work, at most ``max_short_steps_per_frame`` short steps (a long step of
+``long_step_h`` once the clock has entered it, or the next slice of the one relaxing),
+and the mesh goes out on ``~/flower`` as a TRIANGLE_LIST Marker encoded straight to CDR
+bytes, the state on ``/diagnostics`` with the same stamp (``plant_lag_h``: how far the
+mesh's plant time is behind the clock).
 
-Because every frame spends at most ``frame_budget_s`` (and ``max_short_steps_per_frame``
-short steps) in the core, the single-threaded executor is never busy for long and
-parameter sets and service calls are answered between frames. A long step that needs more
-short steps than one frame allows simply continues in the next frames: the mesh then lags
-plant time a little and catches up once plant time stops.
+A frame's work is counted in short steps, never in wall time, so two runs with the same
+parameters (and the same parameter changes and service calls after the same frames) go
+through the same states and publish identical meshes at identical plant times; a slow
+machine only shows them later (a larger lag). And because a frame's work is bounded, the
+single-threaded executor answers parameter sets and service calls between frames.
 
 Interface (all relative to the node, so two flowers run side by side under different
 names or namespaces): topics ``~/flower``, ``/diagnostics``; services ``~/reset``,
@@ -40,6 +44,7 @@ from visualization_msgs.msg import Marker
 from asagao_ros import diagnostics, marker_encoding
 from asagao_ros.core import Simulation
 from asagao_ros.core import parameters as table
+from asagao_ros.core.player import Player
 from asagao_ros.core.simulation import validate_config
 
 # QoS of ~/flower: a viewer that joins late still gets the current mesh.
@@ -47,10 +52,6 @@ FLOWER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-# Short steps of the first frame, before the cost of one is known.
-_FIRST_FRAME_STEPS = 1
-# Fewest short steps a frame runs, so a tiny budget still makes progress.
-_MIN_FRAME_STEPS = 1
 # How long the process lingers after finishing with exit_on_finish, so that subscribers
 # (a recorder) receive the last frame [s].
 _EXIT_LINGER_S = 1.0
@@ -113,7 +114,6 @@ class AsagaoSimulator(Node):
         self._wait_deadline = time.monotonic() + wait_s if wait_s > 0 else None
         self._exit_at = None
         self._clear_run_state()
-        self._step_cost_s = None
         self._last_tick_ns = self.get_clock().now().nanoseconds
 
         self.add_pre_set_parameters_callback(self._pre_set_parameters)
@@ -249,6 +249,10 @@ class AsagaoSimulator(Node):
                     gammas[param.name] = value
             elif param.name in _LIVE_CONFIG:
                 self._sim.config = self._sim.config.replace(**{param.name: value})
+            elif param.name == 'max_short_steps_per_frame':
+                self._player.steps_per_frame = int(value)
+            elif param.name == 'end_time_h':
+                self._player.end_time_h = float(value)
             elif param.name == 'publish_rate_hz':
                 self._timer.timer_period_ns = int(1e9 / value)
             elif param.name in _MARKER_PARAMS:
@@ -281,7 +285,6 @@ class AsagaoSimulator(Node):
                 return response
             self._sim, self._built = sim, cfg
             self._stable_gammas = [(cfg.gamma_inner, cfg.gamma_outer)]
-            self._step_cost_s = None
             response.message = f'back to the bloom, rebuilt with the new {", ".join(pending)}'
         else:
             self._sim.reset()
@@ -295,6 +298,10 @@ class AsagaoSimulator(Node):
     def _on_pause(self, request, response):
         was = self._paused
         self._paused = bool(request.data)
+        if self._paused:
+            # Plant time stops where the mesh is: a clock that ran ahead is pulled back,
+            # so no further long step starts while paused (the current one still settles).
+            self._player.set_target(self._player.reached_h)
         if self._paused and was:
             response.message = f'already paused at plant time {self._sim.plant_time_h:.6g} h'
         elif self._paused:
@@ -319,19 +326,21 @@ class AsagaoSimulator(Node):
             return response
         hours = self._values['long_step_h']
         before = self._sim.plant_time_h
-        self._advance(hours, time.perf_counter())
+        self._work(lambda: self._player.advance(hours))
         self._publish_frame()
         response.success = True
         response.message = (f'one long step of {hours:g} h: plant time {before:.6g} -> '
                             f'{self._sim.plant_time_h:.6g} h'
-                            + ('' if self._settled else '; settling over the next frames'))
+                            + ('' if self._player.settled else
+                               '; settling over the next frames'))
         return response
 
     # ----- frames -------------------------------------------------------------------
     def _clear_run_state(self):
-        self._settled = True          # the bloom is at rest
-        self._steps_since_advance = 0
-        self._last_report = None
+        # A new player: the plant clock starts again at the current plant time (the
+        # bloom after a reset), so the path from here depends on nothing that went before.
+        self._player = Player(self._sim, steps_per_frame=self._values['max_short_steps_per_frame'],
+                              end_time_h=self._values['end_time_h'])
         self._frame_steps = 0
         self._diverged = False
         self._finished = False
@@ -342,7 +351,6 @@ class AsagaoSimulator(Node):
         self._penetration_due = 0.0
         self._penetrations = None
         self._moved_since_check = True
-        self._deferred_h = 0.0
         self._exit_at = None
 
     @property
@@ -368,6 +376,11 @@ class AsagaoSimulator(Node):
         """The core Simulation being stepped (replaced by a rebuilding ~/reset)."""
         return self._sim
 
+    @property
+    def player(self):
+        """The :class:`~asagao_ros.core.player.Player` stepping the simulation."""
+        return self._player
+
     def _on_frame(self):
         start = time.perf_counter()
         now_ns = self.get_clock().now().nanoseconds
@@ -377,96 +390,76 @@ class AsagaoSimulator(Node):
                 self._flower_pub.get_subscription_count() > 0
                 or time.monotonic() >= self._wait_deadline):
             self._wait_deadline = None
+        player = self._player
         hours = 0.0
         if self.state in (diagnostics.RUNNING, diagnostics.FINISHED):
-            left_h = self._values['end_time_h'] - self._sim.plant_time_h - self._deferred_h
-            if left_h > 0:
-                hours = min(elapsed_s * self._values['plant_hours_per_second'], left_h)
+            # The plant clock: only the target moves with ROS time; how far the mesh
+            # follows it in this frame is the player's fixed amount of work.
+            before = player.target_h
+            player.set_target(before + elapsed_s * self._values['plant_hours_per_second'])
+            hours = player.target_h - before
         self._realtime_factor = hours * 3600.0 / elapsed_s if elapsed_s > 0 else 0.0
         self._frame_steps = 0
-        self._deferred_h += hours
-        if self._update_penetrations(start):
-            # The check used this frame's budget: step in the next frame, with the
-            # plant time of both (so no plant time is lost, and no frame runs long).
-            pass
-        elif not self._diverged and (self._deferred_h > 0
-                                     or not (self._settled or self._finished)):
-            deferred_h, self._deferred_h = self._deferred_h, 0.0
-            self._advance(deferred_h, start)
+        # Recounted on a wall-clock period, but it only reads the state: it never takes
+        # the place of a frame's steps, so it cannot change the path.
+        self._update_penetrations()
+        if not self._diverged:
+            self._work(player.frame)
         self._update_finished()
+        # One stamp for the frame's mesh and diagnostics, so a subscriber can tell the
+        # plant time of each mesh.
+        stamp = self.get_clock().now().to_msg()
         if self._dirty:
-            self._publish_marker()
+            self._publish_marker(stamp)
         self._wall_per_frame_s = time.perf_counter() - start
-        self._publish_diagnostics()
+        self._publish_diagnostics(stamp)
 
-    def _frame_budget(self, start):
-        """Short steps this frame may run, from the per-frame cap and wall budget."""
-        cap = self._values['max_short_steps_per_frame']
-        budget_s = self._values['frame_budget_s']
-        if budget_s <= 0:
-            return cap
-        if self._step_cost_s is None:
-            return min(cap, _FIRST_FRAME_STEPS)
-        left_s = budget_s - (time.perf_counter() - start)
-        return max(_MIN_FRAME_STEPS, min(cap, int(left_s / self._step_cost_s)))
-
-    def _advance(self, hours, start):
-        """Advance plant time by ``hours`` [h] and run one frame's budget of short steps."""
-        steps = self._frame_budget(start)
+    def _work(self, step):
+        """Run one frame's work of the player (``step()``, a Player method)."""
         try:
-            report = self._sim.long_step(hours, max_short_steps=steps)
+            report = step()
         except FloatingPointError as err:
             self._diverged = True
             self._dirty = True
             self.get_logger().error(f'{err}; stepping stopped, call ~/reset')
             return
-        if hours > 0:
-            self._steps_since_advance = 0
-        self._steps_since_advance += report.short_steps
-        # Once plant time stops, the frames since it last moved are one long step, capped
-        # at the core's max_short_steps as a long step is.
-        self._settled = report.settled or report.stalled or \
-            self._steps_since_advance >= self._sim.config.max_short_steps
-        if report.short_steps > 0:
-            cost = report.wall_s / report.short_steps
-            # Smoothed, but quick to follow a jump (contacts make steps dearer).
-            self._step_cost_s = cost if self._step_cost_s is None else \
-                max(cost, 0.5 * (cost + self._step_cost_s))
+        if report is None:
+            return      # idle: the plant is where the clock is, or the fade is over
         self._frame_steps += report.short_steps
-        self._last_report = report
         self._dirty = True
         self._moved_since_check = True
 
-    def _update_penetrations(self, start):
-        """Recount penetrations when due; True if that used up this frame's budget."""
+    def _update_penetrations(self):
+        """Recount penetrations when due (every penetration_check_period_s of wall time)."""
         period = self._values['penetration_check_period_s']
         if period <= 0 or time.monotonic() < self._penetration_due:
-            return False
+            return
         self._penetration_due = time.monotonic() + period
         if not self._moved_since_check and self._penetrations is not None:
-            return False
+            return
         self._moved_since_check = False
         self._penetrations = self._sim.penetrations()
-        budget_s = self._values['frame_budget_s']
-        return budget_s > 0 and time.perf_counter() - start >= 0.5 * budget_s
 
     def _update_finished(self):
         plant = self._sim.plant_time_h
         end = self._values['end_time_h']
-        at_end = not self._diverged and plant >= end - 1e-9
+        at_end = not self._diverged and self._player.at_end
         if not at_end:
             self._end_reached_at = None
         elif self._end_reached_at is None:
             self._end_reached_at = time.monotonic()
         timeout_s = self._values['settle_timeout_s']
-        timed_out = at_end and not self._settled and timeout_s > 0 and \
+        settled = self._player.settled
+        # The timeout only declares the fade finished (and lets exit_on_finish end the
+        # process); the player keeps relaxing the last long step, so the path stays the same.
+        timed_out = at_end and not settled and timeout_s > 0 and \
             time.monotonic() - self._end_reached_at >= timeout_s
-        finished = at_end and (self._settled or timed_out)
+        finished = at_end and (settled or timed_out)
         if finished and not self._finished:
             if timed_out:
                 self.get_logger().warning(
                     f'not settled {timeout_s:g} s after reaching end_time_h (last move '
-                    f'{self._last_report.last_move_m:.3g} m per short step); the fade is '
+                    f'{self._player.report.last_move_m:.3g} m per short step); the fade is '
                     f'finished anyway at plant time {plant:.6g} h')
             else:
                 self.get_logger().info(f'the fade is finished at plant time {plant:.6g} h')
@@ -475,10 +468,9 @@ class AsagaoSimulator(Node):
                 and self._exit_at is None:
             self._exit_at = time.monotonic() + _EXIT_LINGER_S
 
-    def _publish_marker(self):
+    def _publish_marker(self, stamp):
         sim = self._sim
         triangles = sim.topology.triangles
-        stamp = self.get_clock().now().to_msg()
         data = marker_encoding.encode_marker(
             stamp_sec=stamp.sec, stamp_nanosec=stamp.nanosec,
             frame_id=self._values['frame_id'], ns=self._values['marker_ns'],
@@ -490,31 +482,34 @@ class AsagaoSimulator(Node):
         self._flower_pub.publish(data)
         self._dirty = False
 
-    def _publish_diagnostics(self):
-        report = self._last_report
+    def _publish_diagnostics(self, stamp=None):
+        # The current long step over all its frames so far.
+        report = self._player.report
         if report is not None:
-            # "Short steps of the last long step": the frames since plant time moved.
+            # Settled as the player counts it: also a stalled solve or a capped long step.
             report = copy.copy(report)
-            report.short_steps = self._steps_since_advance
-            report.settled = self._settled
+            report.settled = self._player.settled
         values = diagnostics.status_values(
             self._sim, report, state=self.state, wall_per_frame_s=self._wall_per_frame_s,
             realtime_factor=self._realtime_factor, penetrations=self._penetrations,
+            lag_h=self._player.lag_h,
             extra=[('end_time_h', f'{self._values["end_time_h"]:.6g}'),
                    ('plant_hours_per_second',
                     f'{self._values["plant_hours_per_second"]:.6g}'),
                    ('short_steps_last_frame', self._frame_steps),
                    ('scene', self._sim.config.scene),
                    ('pending_on_reset', ','.join(self._pending_reset()))])
-        stamp = self.get_clock().now().to_msg()
+        if stamp is None:
+            stamp = self.get_clock().now().to_msg()
         name = self.get_fully_qualified_name()
         self._diagnostics_pub.publish(diagnostics.build_diagnostic_array(
             node_name=name, values=values, stamp_sec=stamp.sec, stamp_nanosec=stamp.nanosec))
 
     def _publish_frame(self):
         self._update_finished()
-        self._publish_marker()
-        self._publish_diagnostics()
+        stamp = self.get_clock().now().to_msg()
+        self._publish_marker(stamp)
+        self._publish_diagnostics(stamp)
 
 
 def _plain(value):

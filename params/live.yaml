@@ -48,8 +48,7 @@
     publish_rate_hz: 10.0
     plant_hours_per_second: 0.08333333333333333
     end_time_h: 5.0
-    max_short_steps_per_frame: 2000
-    frame_budget_s: 0.025
+    max_short_steps_per_frame: 25
     # Speed knobs of this preset
     solver: 'dynamics'
     collision_scope: 'all'

@@ -23,6 +23,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterType
@@ -57,6 +58,7 @@ class Client:
         self.fqn = base
         self.markers = []
         self.diagnostics = []
+        self.stamped_diagnostics = []     # (header stamp (sec, nanosec), values)
         self.node.create_subscription(Marker, f'{base}/flower', self.markers.append,
                                       simulator_node.FLOWER_QOS, raw=True)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
@@ -68,7 +70,10 @@ class Client:
     def _on_diag(self, msg):
         for status in msg.status:
             if status.name == self.fqn:
-                self.diagnostics.append({kv.key: kv.value for kv in status.values})
+                values = {kv.key: kv.value for kv in status.values}
+                self.diagnostics.append(values)
+                stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+                self.stamped_diagnostics.append((stamp, values))
 
     @property
     def state(self):
@@ -319,6 +324,98 @@ def test_gamma_refused_with_the_cores_stability_reason(harness):
     result, = client.set(gamma_inner=0.5)
     assert result.successful, result.reason
     assert sim.simulation.config.gamma_inner == 0.5
+
+
+# ----- reproducible runs ----------------------------------------------------------------
+
+PILLAR_REPRO = {'scene': 'pillar', 'plant_hours_per_second': 0.5, 'long_step_h': 0.25,
+                'end_time_h': 0.75, 'max_short_steps_per_frame': 300, 'publish_rate_hz': 20.0,
+                'settle_timeout_s': 0.0}
+
+
+def _meshes_by_plant_state(client, markers):
+    """{(plant_time_h, short_steps of the long step): mesh} of every published frame,
+    each mesh matched to its frame's diagnostics by the stamp they share."""
+    states = {stamp: values for stamp, values in client.stamped_diagnostics}
+    out = {}
+    for k, data in enumerate(markers):
+        msg, points = marker_points(data)
+        values = states.get((msg.header.stamp.sec, msg.header.stamp.nanosec))
+        if values is None:
+            # Only the bloom, published at construction: the mesh is latched (transient
+            # local), its diagnostics went out before the client subscribed.
+            assert k == 0, f'mesh {k} without the diagnostics of its frame'
+            values = {'plant_time_h': '0', 'short_steps': '0'}
+        out[(values['plant_time_h'], values['short_steps'])] = points
+    return out
+
+
+def _run_to_finish(harness, name, delay_s):
+    """Run a node on PILLAR_REPRO until finished; every frame of it is held up by a random
+    0 to ``delay_s`` [s] before its work (a slow or loaded machine), so its frames come at
+    other ROS times, and plant times of the clock, than another run's."""
+    sim, client = harness(name, **PILLAR_REPRO)
+    # Every mesh, not only the latest as the depth-1 topic keeps it for a viewer.
+    client.all_markers = []
+    client.node.create_subscription(
+        Marker, f'/{name}/flower', client.all_markers.append,
+        QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                   reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True)
+    rng = np.random.default_rng(7)
+    frame = sim.player.frame
+
+    def slow_frame():
+        time.sleep(float(rng.uniform(0.0, delay_s)))
+        return frame()
+    if delay_s:
+        sim.player.frame = slow_frame
+    client.spin_until(lambda: client.state.get('state') == 'finished', 60.0,
+                      'the fade to finish')
+    # The other run's frames must not share the executor with this one's.
+    client.executor.remove_node(sim)
+    end = time.monotonic() + 0.3
+    client.spin_until(lambda: time.monotonic() > end, 2.0, 'the last frames')
+    return sim, client
+
+
+def test_two_runs_publish_identical_meshes_at_identical_plant_times(harness):
+    _, a = _run_to_finish(harness, 'run_a', delay_s=0.0)
+    _, b = _run_to_finish(harness, 'run_b', delay_s=0.08)
+    meshes_a = _meshes_by_plant_state(a, a.all_markers)
+    meshes_b = _meshes_by_plant_state(b, b.all_markers)
+    common = sorted(set(meshes_a) & set(meshes_b))
+    # Every long step's frames: the slices and the rest state at 0.25, 0.5, 0.75 h (the
+    # bloom may be gone from the depth-1 latched topic before the client reads it).
+    assert {plant for plant, _ in common} >= {'0.25', '0.5', '0.75'}, common
+    assert len(common) >= 8, common
+    for key in common:
+        np.testing.assert_array_equal(meshes_a[key], meshes_b[key], err_msg=str(key))
+    # Nearly the same frames, not just some (a subscriber of the depth-1 mesh topic may
+    # miss one now and then, so not necessarily all).
+    assert len(common) >= 0.8 * max(len(meshes_a), len(meshes_b)), (meshes_a.keys(),
+                                                                     meshes_b.keys())
+    # The delays did change the timing: the runs published different numbers of frames
+    # or at different lags.
+    lags_a = [d['plant_lag_h'] for d in a.diagnostics]
+    lags_b = [d['plant_lag_h'] for d in b.diagnostics]
+    assert lags_a != lags_b
+
+
+def test_lag_behind_the_plant_clock_on_diagnostics(harness):
+    sim, client = harness(scene='pillar', plant_hours_per_second=2.0, long_step_h=0.25,
+                          end_time_h=1.0, max_short_steps_per_frame=50)
+    # 50 short steps a frame are far too few for 2 h/s: the mesh falls behind the clock.
+    client.spin_until(lambda: float(client.state.get('plant_lag_h', 0)) > 0.3, 20.0,
+                      'a lag behind the plant clock')
+    lag = float(client.state['plant_lag_h'])
+    assert lag == pytest.approx(sim.player.lag_h, abs=0.2)
+    assert float(client.state['plant_time_h']) < 1.0
+    # Plant time stops at end_time_h: the mesh catches up and the lag goes to 0.
+    assert client.set(max_short_steps_per_frame=5000)[0].successful
+    client.spin_until(lambda: client.state.get('state') == 'finished', 30.0, 'finished')
+    assert float(client.state['plant_lag_h']) == 0.0
+    assert client.plant_time() == pytest.approx(1.0)
 
 
 # ----- services -----------------------------------------------------------------------
