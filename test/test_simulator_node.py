@@ -472,7 +472,8 @@ def test_solver_switches_to_quasistatic_while_running(harness):
     refused = client.set(solver='verlet')[0]
     assert not refused.successful and 'dynamics, newton, quasistatic' in refused.reason
     assert client.get('solver').string_value == 'quasistatic'
-    response = client.trigger(client.step)
+    # The step runs the solver in the call: on a fresh clone its kernels compile first.
+    response = client.trigger(client.step, timeout=START_TIMEOUT_S)
     assert response.success, response.message
     client.spin_until(lambda: client.state.get('solver') == 'quasistatic'
                       and client.state.get('settled') == 'true'
