@@ -40,9 +40,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
-from numba import njit
 import scipy.sparse
 import scipy.sparse.linalg
+from numba import njit
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
