@@ -221,3 +221,22 @@ def test_sparse_solve_matches_a_dense_solve_and_refuses_an_indefinite_matrix():
     p = newton._sparse_spd_solve(n, indptr, indices, data, diag, 2.5, rhs)
     assert p is not None
     np.testing.assert_allclose(p, np.linalg.solve(dense + 2.5 * np.eye(n), rhs), rtol=1e-9)
+
+
+def test_a_long_step_in_one_iteration_slices_rests_where_one_call_rests():
+    """As the live node plays it (Player: a few iterations a frame): the slices carry the
+    shift and the candidate lists, and end at the one-call rest state."""
+    cfg = SimConfig(scene='pillar', solver='newton', residual_tolerance_n=1e-8)
+    whole, sliced = Simulation(cfg), Simulation(cfg)
+    for _ in range(3):
+        report = whole.long_step()
+        assert report.settled
+        step = sliced.long_step(max_short_steps=1)
+        slices = 1
+        while not step.settled:
+            step = sliced.long_step(0.0, max_short_steps=1)
+            slices += 1
+            assert slices < 500, 'the sliced solve does not converge'
+        assert sliced.plant_time_h == whole.plant_time_h
+        assert np.max(np.abs(sliced.positions - whole.positions)) < 1e-6
+    assert audit.self_intersections(sliced.positions, sliced.topology.triangles)[0] == 0

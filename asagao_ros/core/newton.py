@@ -128,6 +128,8 @@ class NewtonReport:
     stalled: bool = False
     contact_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     energies_j: list = field(default_factory=list)
+    mu: float = 0.0               # [N/m] the shift at the end (to continue a capped solve)
+    lists: object = None          # the candidate lists at the end (likewise)
 
 
 # ----- energy terms ------------------------------------------------------------------------
@@ -683,7 +685,7 @@ def _term_bandwidth(rank, term_nodes, term_count):
 def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force, *,
                      residual_tolerance_n, max_iterations, d_hat_m, barrier_stiffness,
                      volume_activation, volume_stiffness_pa, floor_z_m=0.0, max_move_m,
-                     project_springs=False, record_energy=False):
+                     project_springs=False, record_energy=False, lists=None, mu=0.0):
     """Move the free nodes of ``x`` [node_count, 3] m (in place) to the rest state at
     ``spring_rest`` [m] by Newton's method (see the module docstring).
 
@@ -694,8 +696,12 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
     in one iteration (the direction is scaled down, not clipped per node).
 
     Returns a :class:`NewtonReport`; ``energies_j`` holds E after every iteration when
-    ``record_energy``. Raises FloatingPointError on a non-finite state or a Hessian that
-    no shift up to MU_CEILING makes definite.
+    ``record_energy``. ``lists`` (a :class:`contact.CandidateLists` of this problem and
+    d_hat) and ``mu`` [N/m] continue a capped solve where it stopped (its report's
+    ``lists`` and ``mu``): a solve cut into slices keeps its shift and its candidates
+    instead of restarting both (a broad phase, ~0.1 s on the flower, per slice).
+    Raises FloatingPointError on a non-finite state or a Hessian that no shift up to
+    MU_CEILING makes definite.
     """
     start = time.perf_counter()
     energy = _Energy(problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
@@ -705,7 +711,8 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
     mesh = problem.mesh
     free_mask = problem.free_mask
     rank = problem.node_rank
-    lists = contact.CandidateLists(mesh, free_mask, d_hat_m)
+    if lists is None:
+        lists = contact.CandidateLists(mesh, free_mask, d_hat_m)
     if barrier_stiffness > 0:
         pt, ee = lists.near(x)
     else:
@@ -717,7 +724,6 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
     g = np.empty(problem.dof_count)
     dx = np.empty_like(x)
     residual = _gather(terms.grad, rank, g)
-    mu = 0.0
     iterations = factorizations = cuts = 0
     last_move = 0.0
     stalled = False
@@ -770,5 +776,5 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
         residual_n=float(residual), energy_j=float(terms.energy), contacts=terms.contacts,
         closest_m=float(terms.closest), smallest_volume_ratio=float(terms.smallest_ratio),
         factorizations=factorizations, ccd_cuts=cuts, wall_s=time.perf_counter() - start,
-        last_move_m=last_move, stalled=stalled,
+        last_move_m=last_move, stalled=stalled, mu=mu, lists=lists,
         contact_nodes=np.unique(terms.term_nodes[:terms.contacts]), energies_j=energies)

@@ -331,6 +331,7 @@ class Simulation:
         self.spring_rest = self.spring_bloom_rest.copy()
         self._collision_state = np.zeros(1, dtype=np.int64)
         self.contact_flags = np.zeros(self.topology.node_count, dtype=np.int8)
+        self._newton_carry = (None, 0.0)   # Newton's candidate lists and shift
 
     def contraction(self):
         """Current (f_inner, f_outer, f_between) rest-length factors [-]."""
@@ -409,19 +410,26 @@ class Simulation:
         self.plant_time_h += dt
         self._update_rest_lengths()
         if cfg.solver == 'newton':
-            return self.solve_rest_newton(max_iterations=max_short_steps)
+            return self.solve_rest_newton(max_iterations=max_short_steps,
+                                          continuing=dt == 0.0)
         if cfg.solver == 'quasistatic':
             return self.solve_rest(max_iterations=max_short_steps)
         return self.relax(max_short_steps=max_short_steps)
 
     def solve_rest_newton(self, *, max_iterations=None, residual_tolerance_n=None,
-                          record_energy=False):
+                          record_energy=False, continuing=False):
         """Solve the rest state at the current rest lengths by Newton
         (:func:`newton.solve_rest_state`), warm-started from the current positions; a
         capped solve continues where it stopped on the next call. ``short_steps`` of the
         report counts Newton iterations. ``record_energy`` keeps E after each iteration
-        in ``self.last_energies_j`` [J]."""
+        in ``self.last_energies_j`` [J]. The candidate lists carry over between calls
+        (while d_hat stays); the shift too when ``continuing`` the same long step."""
         cfg = self.config
+        lists, mu = self._newton_carry
+        if lists is not None and lists.d_hat != cfg.barrier_distance_m:
+            lists = None
+        if not continuing:
+            mu = 0.0
         cap = cfg.max_short_steps if max_iterations is None else int(max_iterations)
         tol = cfg.residual_tolerance_n if residual_tolerance_n is None else residual_tolerance_n
         active = self._active
@@ -432,7 +440,8 @@ class Simulation:
             barrier_stiffness=cfg.barrier_stiffness,
             volume_activation=cfg.cell_volume_activation,
             volume_stiffness_pa=cfg.cell_volume_stiffness_pa, max_move_m=NEWTON_MAX_MOVE_M,
-            record_energy=record_energy)
+            record_energy=record_energy, lists=lists, mu=mu)
+        self._newton_carry = (report.lists, report.mu)
         self.velocities[:] = 0.0
         self.contact_flags = np.zeros(self.topology.node_count, dtype=np.int8)
         self.contact_flags[report.contact_nodes] = 1
