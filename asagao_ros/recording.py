@@ -58,6 +58,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer, __version__ as _MCAP_VERSION
+import yaml
 
 __all__ = [
     'DEFAULT_CHUNK_SIZE',
@@ -573,57 +574,36 @@ def _qos_profiles(qos: Any) -> List[Dict[str, Any]]:
     return [_qos_profile(qos)]
 
 
-_PLAIN_SCALAR = re.compile(r'^[A-Za-z0-9_/.][A-Za-z0-9_/.\-]*$')
-_YAML_SPECIAL = re.compile(
-    r'^(~|null|Null|NULL|true|True|TRUE|false|False|FALSE|yes|Yes|YES|no|No|NO|on|On|ON|off|'
-    r'Off|OFF|y|Y|n|N|[-+]?(\d[\d_]*)?\.?\d*([eE][-+]?\d+)?|\.inf|\.nan|0x[0-9a-fA-F]+|0o[0-7]+)$')
+class _RosbagYamlDumper(yaml.SafeDumper):
+    """PyYAML's safe dumper set to write what rosbag2 Jazzy's yaml-cpp ``YAML::Dump`` writes.
+
+    yaml-cpp indents a sequence under its mapping key (PyYAML's default does not), quotes
+    with double quotes (PyYAML prefers single) and writes null as ``~``; the rest (block
+    style, keys in insertion order, quoting only where a plain scalar would read back as
+    something else) is PyYAML's own.
+    """
+
+    def increase_indent(self, flow=False, indentless=False):
+        return super().increase_indent(flow, False)
+
+    def choose_scalar_style(self):
+        style = super().choose_scalar_style()
+        return '"' if style == "'" else style
 
 
-def _yaml_scalar(value: Any) -> str:
-    if value is None:
-        return '~'
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, int):
-        return str(value)
-    text = str(value)
-    if text and _PLAIN_SCALAR.match(text) and not _YAML_SPECIAL.match(text):
-        return text
-    return json.dumps(text)  # a JSON string is a valid YAML double-quoted scalar
-
-
-def _yaml_lines(value: Any, indent: int) -> List[str]:
-    """Block-style YAML like yaml-cpp's Dump: nested sequences indented under their key."""
-    pad = ' ' * indent
-    lines: List[str] = []
-    if isinstance(value, dict):
-        for key, item in value.items():
-            if isinstance(item, (dict, list)) and item:
-                lines.append(f'{pad}{key}:')
-                lines += _yaml_lines(item, indent + 2)
-            elif isinstance(item, list):
-                lines.append(f'{pad}{key}: []')
-            elif isinstance(item, dict):
-                lines.append(f'{pad}{key}: {{}}')
-            else:
-                lines.append(f'{pad}{key}: {_yaml_scalar(item)}')
-    elif isinstance(value, list):
-        for item in value:
-            if isinstance(item, (dict, list)) and item:
-                sub = _yaml_lines(item, indent + 2)
-                sub[0] = f'{pad}- ' + sub[0][indent + 2:]
-                lines += sub
-            else:
-                lines.append(f'{pad}- {_yaml_scalar(item)}')
-    else:
-        lines.append(pad + _yaml_scalar(value))
-    return lines
+_RosbagYamlDumper.add_representer(
+    type(None), lambda dumper, _: dumper.represent_scalar('tag:yaml.org,2002:null', '~'))
 
 
 def _dump_yaml(value: Any) -> str:
-    if isinstance(value, list) and not value:
-        return '[]'
-    return '\n'.join(_yaml_lines(value, 0))
+    """``value`` as block-style YAML with no trailing newline, as yaml-cpp's Dump gives it."""
+    # width: no line folding (a long type name or hash stays on its line).
+    text = yaml.dump(value, Dumper=_RosbagYamlDumper, default_flow_style=False,
+                     sort_keys=False, allow_unicode=True, width=1 << 30)
+    # A bare top-level scalar ends in PyYAML's document end marker; yaml-cpp writes none.
+    if text.endswith('\n...\n'):
+        text = text[:-4]
+    return text.rstrip('\n')
 
 
 def offered_qos_profiles_yaml(qos: Any) -> str:
@@ -1048,7 +1028,6 @@ def _copy_channel(out: Ros2McapWriter, channel: Channel, schemas: Dict[int, Sche
     text = channel.metadata.get('offered_qos_profiles', '')
     if text:
         try:
-            import yaml
             loaded = yaml.safe_load(text)
             if isinstance(loaded, list):
                 profiles = [_qos_profile(p) for p in loaded if isinstance(p, dict)]
