@@ -23,9 +23,9 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from asagao_ros import recording
+from asagao_ros import recording, topics
 
-DEFAULT_TOPICS = ['/asagao/flower', '/diagnostics', '/parameter_events']
+DEFAULT_TOPICS = [topics.resolve(topics.FLOWER), topics.DIAGNOSTICS, topics.PARAMETER_EVENTS]
 
 # How often the graph is polled for topics that have no publisher yet.
 _DISCOVERY_PERIOD_S = 0.25

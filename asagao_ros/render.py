@@ -32,7 +32,7 @@ import sys
 import threading
 import time
 
-from asagao_ros import diagnostics, recording
+from asagao_ros import diagnostics, recording, topics
 from asagao_ros.core import Simulation
 from asagao_ros.core import clock
 from asagao_ros.core.player import Player
@@ -48,26 +48,21 @@ __all__ = [
 PROG = 'asagao_render'
 
 # The live node's fully qualified name and topics (asagao_sim: ~/flower, /diagnostics).
-NODE_NAME = '/asagao'
-FLOWER_TOPIC = NODE_NAME + '/flower'
-DIAGNOSTICS_TOPIC = '/diagnostics'
-PARAMETER_EVENTS_TOPIC = '/parameter_events'
+NODE_NAME = topics.NODE_NAME
+FLOWER_TOPIC = topics.resolve(topics.FLOWER, NODE_NAME)
+DIAGNOSTICS_TOPIC = topics.DIAGNOSTICS
+PARAMETER_EVENTS_TOPIC = topics.PARAMETER_EVENTS
 
 # Offered QoS per topic, as the live publishers offer it and rosbag2 stores it.
-FLOWER_QOS = {'history': 'keep_last', 'depth': 1, 'reliability': 'reliable',
-              'durability': 'transient_local'}
-# create_publisher(DiagnosticArray, '/diagnostics', 10)
-DIAGNOSTICS_QOS = {'history': 'keep_last', 'depth': 10, 'reliability': 'reliable',
-                   'durability': 'volatile'}
-# rclpy.qos.qos_profile_parameter_events
-PARAMETER_EVENTS_QOS = {'history': 'keep_last', 'depth': 1000, 'reliability': 'reliable',
-                        'durability': 'volatile'}
+FLOWER_QOS = topics.qos_dict(topics.FLOWER_QOS)
+DIAGNOSTICS_QOS = topics.qos_dict(topics.DIAGNOSTICS_QOS)
+PARAMETER_EVENTS_QOS = topics.qos_dict(topics.PARAMETER_EVENTS_QOS)
 
 #: (topic, ROS type, offered QoS) of everything a render writes, in channel order.
 TOPICS = (
-    (FLOWER_TOPIC, 'visualization_msgs/msg/Marker', FLOWER_QOS),
-    (DIAGNOSTICS_TOPIC, 'diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS),
-    (PARAMETER_EVENTS_TOPIC, 'rcl_interfaces/msg/ParameterEvent', PARAMETER_EVENTS_QOS),
+    (FLOWER_TOPIC, topics.TOPIC_TYPES[topics.FLOWER], FLOWER_QOS),
+    (DIAGNOSTICS_TOPIC, topics.TOPIC_TYPES[topics.DIAGNOSTICS], DIAGNOSTICS_QOS),
+    (PARAMETER_EVENTS_TOPIC, topics.TOPIC_TYPES[topics.PARAMETER_EVENTS], PARAMETER_EVENTS_QOS),
 )
 
 # A long step runs in slices of short steps (a Player's frames), so that a SIGINT is noticed

@@ -36,21 +36,19 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker
 
-from asagao_ros import diagnostics, marker_encoding
+from asagao_ros import diagnostics, marker_encoding, topics
 from asagao_ros.core import Simulation
 from asagao_ros.core import parameters as table
 from asagao_ros.core.player import Player
 from asagao_ros.core.simulation import validate_config
 
-# QoS of ~/flower: a viewer that joins late still gets the current mesh.
-FLOWER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# QoS of ~/flower (a viewer that joins late still gets the current mesh); kept under this
+# name for the tests and benches that subscribe as a viewer would.
+FLOWER_QOS = topics.FLOWER_QOS
 
 # How long the process lingers after finishing with exit_on_finish, so that subscribers
 # (a recorder) receive the last frame [s].
@@ -103,11 +101,12 @@ class AsagaoSimulator(Node):
         self._built = cfg
         self._stable_gammas = [(cfg.gamma_inner, cfg.gamma_outer)]
 
-        self._flower_pub = self.create_publisher(Marker, '~/flower', FLOWER_QOS)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_service(Trigger, '~/reset', self._on_reset)
-        self.create_service(SetBool, '~/pause', self._on_pause)
-        self.create_service(Trigger, '~/step', self._on_step)
+        self._flower_pub = self.create_publisher(Marker, topics.FLOWER, topics.FLOWER_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                                      topics.DIAGNOSTICS_QOS)
+        self.create_service(Trigger, topics.RESET, self._on_reset)
+        self.create_service(SetBool, topics.PAUSE, self._on_pause)
+        self.create_service(Trigger, topics.STEP, self._on_step)
 
         self._paused = bool(self._values['start_paused'])
         wait_s = self._values['wait_for_subscriber_s']
