@@ -1,0 +1,465 @@
+"""Many independent fades, on one core, a laptop's cores or a Dask cluster; no ROS here.
+
+A sweep is a list of :class:`FadeTask` (one fade of one configuration each). :func:`run`
+computes the ones not already in the content-addressed cache and returns every result in
+task order:
+
+- ``workers=1`` (and no scheduler): plain serial, in this process;
+- ``workers=N`` (default: one per core): a ``dask.distributed.LocalCluster`` of N worker
+  processes with one thread each, bound to 127.0.0.1, no dashboard;
+- ``scheduler='tcp://HOST:PORT'``: an existing Dask cluster. Its workers must import
+  this same checkout of ``asagao_ros``: a worker whose sources differ refuses the task.
+
+A task's key is the sha1 of its configuration, plant times, caps and the digest of the
+sources its result depends on (every file of ``asagao_ros/core`` and this module; a
+reference fade only the physics, :func:`physics_digest`). Each result is written to the
+cache by the client as soon as it arrives, so a rerun computes only what changed and an
+interrupted sweep resumes where it stopped. A worker that dies mid-task (killed, out of
+memory) is replaced by its nanny and the scheduler runs the task again elsewhere.
+
+Results do not depend on where they ran: each task runs with one BLAS thread
+(threadpoolctl) and the kernels are compiled without fastmath and without parallel loops,
+so a fade is bit-identical serially, on a LocalCluster and on a cluster
+(``test/test_sweep.py``).
+"""
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+CORE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'core')
+# The physics a dynamics fade depends on (not the Newton or L-BFGS solver, not the node):
+# what a reference fade (bench/reference.py) is keyed on.
+PHYSICS_SOURCES = ('topology.py', 'bloom.py', 'wilt.py', 'kernels.py', 'collision.py',
+                   'relaxation.py', 'simulation.py', 'stability.py')
+DIGEST_KINDS = ('core', 'physics')
+# A task's wall times are its stepping only; the first task in a process would also pay
+# for loading (or compiling) the kernels, so each process warms up a solver's kernels
+# once, before its first fade with that solver.
+_WARM = set()
+
+
+def _digest(paths):
+    digest = hashlib.sha1()
+    for path in paths:
+        with open(path, 'rb') as f:
+            digest.update(os.path.basename(path).encode() + f.read())
+    return digest.hexdigest()[:12]
+
+
+def core_digest():
+    """sha1 (12 hex digits) of every source file of ``asagao_ros/core`` and of this
+    module: what a fade's result depends on (solvers included)."""
+    names = sorted(n for n in os.listdir(CORE_DIR) if n.endswith('.py'))
+    return _digest([os.path.join(CORE_DIR, n) for n in names] + [os.path.abspath(__file__)])
+
+
+def physics_digest():
+    """sha1 (12 hex digits) of the core's physics sources only (:data:`PHYSICS_SOURCES`),
+    so a changed kernel makes a new reference but a solver edit does not."""
+    return _digest([os.path.join(CORE_DIR, n) for n in PHYSICS_SOURCES])
+
+
+def digest_of(kind):
+    """The digest named ``kind`` ('core' or 'physics')."""
+    if kind not in DIGEST_KINDS:
+        raise ValueError(f'digest kind must be one of {DIGEST_KINDS}, got {kind!r}')
+    return core_digest() if kind == 'core' else physics_digest()
+
+
+def plant_hours(config, end_h=None):
+    """Plant times [h] of the long steps of a fade to ``end_h`` (default the whole fade)."""
+    end = config.fade_duration_h if end_h is None else end_h
+    count = int(round(end / config.long_step_h))
+    return tuple(config.long_step_h * (k + 1) for k in range(count))
+
+
+@dataclass(frozen=True)
+class FadeTask:
+    """One fade of one configuration: from the bloom through the long steps ending at
+    ``hours`` [h] (ascending plant times).
+
+    ``max_short_steps`` caps the short steps (or solver iterations) of each long step
+    (None: the configuration's). ``equilibrium_residual`` also records the largest
+    residual force of springs, gravity and resting contacts after each long step [N]
+    (:func:`asagao_ros.core.quasistatic.equilibrium_residual`). ``repeats``: the fade
+    is timed this many times (a fresh Simulation each), but only while one fade takes
+    under ``repeat_below_s`` [s]; every repeat must end bit-identical to the first.
+    ``digest_kind`` names the sources the result depends on. ``label`` is for the
+    progress line only and is not part of the key.
+    """
+
+    config: object
+    hours: tuple
+    max_short_steps: int = None
+    equilibrium_residual: bool = False
+    repeats: int = 1
+    repeat_below_s: float = math.inf
+    digest_kind: str = 'core'
+    label: str = field(default='', compare=False)
+
+    def identity(self, digest=None):
+        """The JSON-able description the key is the hash of."""
+        return {'config': dataclasses.asdict(self.config),
+                'hours': [round(float(h), 9) for h in self.hours],
+                'max_short_steps': self.max_short_steps,
+                'equilibrium_residual': self.equilibrium_residual,
+                'repeats': self.repeats,
+                'repeat_below_s': None if math.isinf(self.repeat_below_s)
+                else self.repeat_below_s,
+                'digest_kind': self.digest_kind,
+                'digest': digest_of(self.digest_kind) if digest is None else digest}
+
+    def key(self, digest=None):
+        """16 hex digits naming this fade's result (``digest``: the sources' digest, to
+        skip rereading them for every task of a sweep)."""
+        text = json.dumps(self.identity(digest), sort_keys=True, default=str)
+        return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+    def family_key(self, digest=None):
+        """The key of the same fade without its plant times: every length of one
+        configuration's fade shares it (a longer cached fade can serve a shorter one)."""
+        return dataclasses.replace(self, hours=()).key(digest)
+
+
+# ----------------------------------------------------------------------------------------
+# One task (runs in a worker, or in this process when serial)
+# ----------------------------------------------------------------------------------------
+
+def _warm_up(solver, residual):
+    """Load (or compile) the kernels of a fade with ``solver`` (and of the equilibrium
+    residual if ``residual``), once per process, untimed."""
+    if (solver, residual) in _WARM:
+        return
+    from asagao_ros.core import quasistatic
+    from asagao_ros.core.simulation import SimConfig, Simulation
+    sim = Simulation(SimConfig(scene='pillar', solver=solver, max_short_steps=20))
+    sim.long_step()
+    sim.self_intersections()
+    sim.inverted_cells()
+    sim.penetrations()
+    if residual:
+        quasistatic.equilibrium_residual(sim)
+    _WARM.add((solver, residual))
+
+
+def _one_fade(task, record):
+    """Fade once; returns (per-step record dict or None, final positions, total wall)."""
+    from asagao_ros.core import quasistatic
+    from asagao_ros.core.simulation import Simulation
+    sim = Simulation(task.config)
+    steps = {name: [] for name in (
+        'hours', 'short_steps', 'settled', 'hit_cap', 'contacts', 'wall_s', 'residual_n',
+        'equilibrium_residual_n', 'self_intersections', 'inverted_cells', 'penetrations',
+        'tip_radius_m', 'tip_height_m', 'tip_curl_deg', 'flower_radius_m', 'curls_deg',
+        'positions')}
+    bloom = dict(positions=sim.bloom_positions.copy(), **sim.tip_metrics())
+    total = 0.0
+    for h in task.hours:
+        start = time.perf_counter()
+        report = sim.long_step(h - sim.plant_time_h, max_short_steps=task.max_short_steps)
+        wall = time.perf_counter() - start
+        total += wall
+        if not record:
+            continue
+        steps['hours'].append(sim.plant_time_h)
+        steps['short_steps'].append(report.short_steps)
+        steps['settled'].append(report.settled)
+        steps['hit_cap'].append(report.hit_cap)
+        steps['contacts'].append(report.contacts)
+        steps['wall_s'].append(wall)
+        steps['residual_n'].append(report.residual_n)
+        steps['equilibrium_residual_n'].append(
+            quasistatic.equilibrium_residual(sim) if task.equilibrium_residual else math.nan)
+        steps['self_intersections'].append(sim.self_intersections())
+        steps['inverted_cells'].append(sim.inverted_cells())
+        steps['penetrations'].append(sim.penetrations())
+        for name, value in sim.tip_metrics().items():
+            steps[name].append(value)
+        steps['curls_deg'].append(sim.pillar_curls_deg())
+        steps['positions'].append(sim.positions.copy())
+    return (steps, bloom) if record else None, sim.positions.copy(), total
+
+
+def run_task(task, expected_digest=None):
+    """Run one :class:`FadeTask`; returns its result as ``{name: numpy array}``.
+
+    Per long step (arrays of K): ``hours``, ``short_steps``, ``settled``, ``hit_cap``,
+    ``contacts``, ``wall_s`` [s], ``residual_n`` [N] (the solver's), and after it the
+    exact audits ``self_intersections``, ``inverted_cells``, ``penetrations``, the tip
+    metrics ``tip_radius_m``, ``tip_height_m``, ``tip_curl_deg``, ``flower_radius_m``,
+    ``curls_deg`` [K, pillars], ``positions`` [K, N, 3] m and ``equilibrium_residual_n``
+    (NaN unless asked for). Also ``bloom_positions`` and ``bloom_<metric>``, ``walls_s``
+    (one total per timed repeat), ``worst_step_s`` (per repeat), ``worker`` (host:pid).
+    A configuration the core refuses (ValueError) or that diverges (FloatingPointError)
+    gives ``{'error': message}`` instead. ``expected_digest``: the client's digest of the
+    task's sources; a worker with other sources raises rather than compute a wrong result.
+    """
+    from threadpoolctl import threadpool_limits
+    if expected_digest is not None and digest_of(task.digest_kind) != expected_digest:
+        raise RuntimeError(f'this worker ({_where()}) runs other asagao_ros sources than the '
+                           f'client ({task.digest_kind} digest {digest_of(task.digest_kind)} '
+                           f'against {expected_digest})')
+    # One BLAS thread: a split dot product may round differently with more.
+    with threadpool_limits(limits=1):
+        _warm_up(task.config.solver, task.equilibrium_residual)
+        try:
+            (steps, bloom), final, total = _one_fade(task, record=True)
+            walls, worst = [total], [max(steps['wall_s'], default=0.0)]
+            while len(walls) < task.repeats and total < task.repeat_below_s:
+                _, again, total = _one_fade(task, record=False)
+                if not np.array_equal(again, final):
+                    raise RuntimeError(f'{task.label or task.config}: a repeat of the fade '
+                                       'ended elsewhere (the fade is not deterministic)')
+                walls.append(total)
+        except (ValueError, FloatingPointError) as err:
+            return {'error': np.asarray(f'{type(err).__name__}: {err}'),
+                    'worker': np.asarray(_where())}
+    out = {name: np.asarray(values) for name, values in steps.items()}
+    if not task.hours:
+        out['positions'] = np.zeros((0,) + bloom['positions'].shape)
+        out['curls_deg'] = np.zeros((0, 1))
+    out['bloom_positions'] = bloom.pop('positions')
+    for name, value in bloom.items():
+        out[f'bloom_{name}'] = np.asarray(value)
+    out['walls_s'] = np.asarray(walls)
+    out['worst_step_s'] = np.asarray(worst)
+    out['worker'] = np.asarray(_where())
+    return out
+
+
+def _where():
+    import socket
+    return f'{socket.gethostname()}:{os.getpid()}'
+
+
+# ----------------------------------------------------------------------------------------
+# The cache
+# ----------------------------------------------------------------------------------------
+
+def default_cache_dir():
+    """$ASAGAO_SWEEP_CACHE, else ``sweep/`` in the package's cache folder
+    (:func:`asagao_ros.core.simulation.bloom_cache_dir`)."""
+    from asagao_ros.core.simulation import bloom_cache_dir
+    return os.environ.get('ASAGAO_SWEEP_CACHE') or os.path.join(bloom_cache_dir(), 'sweep')
+
+
+def cache_path(cache_dir, prefix, key):
+    """Where the result of key ``key`` is stored."""
+    return os.path.join(cache_dir, f'{prefix}-{key}.npz')
+
+
+def load_result(path):
+    """A stored result as ``{name: numpy array}``, or None if absent or unreadable."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {name: data[name] for name in data.files}
+    except (OSError, ValueError, EOFError):
+        return None
+
+
+def store_result(path, result):
+    """Write a result atomically (a sweep killed mid-write leaves no half file)."""
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    tmp = f'{path}.{os.getpid()}.tmp.npz'
+    np.savez_compressed(tmp, **result)
+    os.replace(tmp, path)
+
+
+# ----------------------------------------------------------------------------------------
+# The sweep
+# ----------------------------------------------------------------------------------------
+
+@dataclass
+class SweepStats:
+    """What one :func:`run` did: tasks in all, found in the cache, computed, computed
+    again after their worker died, and its wall time [s] (start-up included)."""
+
+    tasks: int = 0
+    cached: int = 0
+    computed: int = 0
+    retried: int = 0
+    workers: int = 0
+    where: str = ''
+    wall_s: float = 0.0
+
+
+class Progress:
+    """A one-line progress bar on a stream (redrawn in place on a terminal, one line per
+    finished fade otherwise)."""
+
+    def __init__(self, total, *, done=0, stream=None, enabled=True, width=30):
+        self.total, self.done = total, done
+        self.stream = sys.stderr if stream is None else stream
+        self.enabled = enabled and total > 0
+        self.width = width
+        self.start = time.perf_counter()
+        self.fresh = 0
+        self.tty = hasattr(self.stream, 'isatty') and self.stream.isatty()
+        if self.enabled and self.done:
+            self._draw('')
+
+    def advance(self, label=''):
+        """One more fade finished."""
+        self.done += 1
+        self.fresh += 1
+        if self.enabled:
+            self._draw(label)
+
+    def _draw(self, label):
+        elapsed = time.perf_counter() - self.start
+        filled = int(self.width * self.done / self.total)
+        left = self.total - self.done
+        eta = f', {elapsed / self.fresh * left:.0f} s left' if self.fresh and left else ''
+        line = (f'[{"#" * filled}{"." * (self.width - filled)}] {self.done}/{self.total} '
+                f'fades, {elapsed:.0f} s{eta}' + (f'  {label}' if label else ''))
+        end = '' if self.tty and self.done < self.total else '\n'
+        self.stream.write(('\r\x1b[K' if self.tty else '') + line + end)
+        self.stream.flush()
+
+
+def local_cluster(workers):
+    """A LocalCluster of ``workers`` processes with one thread each, on 127.0.0.1 only
+    (scheduler and workers), without a dashboard."""
+    import logging
+
+    from dask.distributed import LocalCluster
+    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                        host='127.0.0.1', scheduler_port=0, dashboard_address=None,
+                        silence_logs=logging.ERROR)
+
+
+def run(tasks, *, workers=None, scheduler=None, client=None, cache_dir=None, prefix='fade',
+        use_cache=True, progress=True, stream=None):
+    """Results of ``tasks`` (a list of :class:`FadeTask`), in order, and a
+    :class:`SweepStats`.
+
+    Cached results are read from ``cache_dir`` (default :func:`default_cache_dir`); the
+    others run serially here (``workers=1``), on a new LocalCluster of ``workers``
+    processes (default one per core), on the cluster of ``scheduler`` ('tcp://HOST:PORT')
+    or through an existing ``client``. Each is stored as it arrives (``use_cache=False``:
+    nothing is read, everything is computed and stored). A task that raises stops the
+    sweep with its error; a worker that dies is replaced and its task rerun.
+    """
+    start = time.perf_counter()
+    cache_dir = default_cache_dir() if cache_dir is None else cache_dir
+    digests = {kind: digest_of(kind) for kind in {t.digest_kind for t in tasks}}
+    keys = [t.key(digests[t.digest_kind]) for t in tasks]
+    paths = [cache_path(cache_dir, prefix, k) for k in keys]
+    results = [load_result(p) if use_cache else None for p in paths]
+    # Two equal tasks in one sweep are one fade.
+    todo = {}
+    for i, r in enumerate(results):
+        if r is None:
+            todo.setdefault(keys[i], []).append(i)
+    stats = SweepStats(tasks=len(tasks), cached=len(tasks) - sum(map(len, todo.values())))
+    bar = Progress(len(tasks), done=stats.cached, stream=stream, enabled=progress)
+
+    def finish(key, result, label):
+        store_result(paths[todo[key][0]], result)
+        for i in todo[key]:
+            results[i] = result
+        stats.computed += 1
+        bar.advance(label)
+
+    if not todo:
+        stats.where = 'cache'
+    elif client is None and scheduler is None and (workers or os.cpu_count()) == 1:
+        stats.workers, stats.where = 1, 'serial'
+        for key, idx in todo.items():
+            task = tasks[idx[0]]
+            finish(key, run_task(task), task.label)
+    else:
+        own = None
+        try:
+            if client is None:
+                from dask.distributed import Client
+                if scheduler is None:
+                    # Compiled once here, the kernels are in Numba's on-disk cache when the
+                    # workers start: they load them instead of each compiling them again.
+                    for solver, residual in {(tasks[i[0]].config.solver,
+                                              tasks[i[0]].equilibrium_residual)
+                                             for i in todo.values()}:
+                        _warm_up(solver, residual)
+                    own = local_cluster(workers or os.cpu_count())
+                    client = Client(own)
+                else:
+                    client = Client(scheduler)
+                    own = client
+            stats.where = 'LocalCluster' if scheduler is None and own is not None else \
+                str(client.scheduler.address)
+            stats.workers = len(client.scheduler_info(n_workers=-1)['workers'])
+            _run_on(client, tasks, todo, digests, finish, stats)
+        finally:
+            if own is not None:
+                closing = [own] if own is client else [client, own]
+                for thing in closing:
+                    thing.close()
+    stats.wall_s = time.perf_counter() - start
+    return results, stats
+
+
+def _run_on(client, tasks, todo, digests, finish, stats):
+    from dask.distributed import as_completed
+    futures = {}
+    for key, idx in todo.items():
+        task = tasks[idx[0]]
+        # pure=False with a fixed key: the scheduler keys the task by content too, and
+        # the client's digest rides along so a worker with other sources refuses it.
+        future = client.submit(run_task, task, digests[task.digest_kind],
+                               key=f'asagao-fade-{key}', pure=False)
+        futures[future] = key
+    try:
+        for future in as_completed(list(futures)):
+            key = futures[future]
+            finish(key, future.result(), tasks[todo[key][0]].label)
+        keys = [f.key for f in futures]
+        stats.retried = sum(client.run_on_scheduler(_suspicious, keys=keys).values())
+    finally:
+        for future in futures:
+            future.release()
+
+
+def _suspicious(dask_scheduler, keys):
+    """{key: 1} for each task the scheduler had to run again after its worker died."""
+    out = {}
+    for key in keys:
+        ts = dask_scheduler.tasks.get(key)
+        out[key] = int(ts is not None and ts.suspicious > 0)
+    return out
+
+
+# ----------------------------------------------------------------------------------------
+# The command-line side shared by the atlas and the benches
+# ----------------------------------------------------------------------------------------
+
+def add_arguments(parser):
+    """Add the executor's options (--workers, --scheduler, --cache-dir, --no-cache,
+    --no-progress) to an argparse parser."""
+    group = parser.add_argument_group('where the fades run')
+    group.add_argument('--workers', type=int, default=None,
+                       help='worker processes of a LocalCluster on 127.0.0.1 (default: one '
+                            'per core; 1: serial in this process)')
+    group.add_argument('--scheduler', default=None, metavar='tcp://HOST:PORT',
+                       help='an existing Dask scheduler (its workers must run this checkout)')
+    group.add_argument('--cache-dir', default=None,
+                       help='where results are cached (default $ASAGAO_SWEEP_CACHE or '
+                            '~/.cache/asagao_ros/sweep)')
+    group.add_argument('--no-cache', action='store_true',
+                       help='compute every fade again (results are still stored)')
+    group.add_argument('--no-progress', action='store_true', help='no progress bar')
+    return parser
+
+
+def options(args):
+    """The keyword arguments of :func:`run` from parsed :func:`add_arguments` options."""
+    if args.workers is not None and args.workers < 1:
+        raise SystemExit('--workers must be >= 1')
+    return dict(workers=args.workers, scheduler=args.scheduler, cache_dir=args.cache_dir,
+                use_cache=not args.no_cache, progress=not args.no_progress)
