@@ -66,11 +66,17 @@ def physics_digest():
     return _digest([os.path.join(CORE_DIR, n) for n in PHYSICS_SOURCES])
 
 
+_DIGESTS = {}
+
+
 def digest_of(kind):
-    """The digest named ``kind`` ('core' or 'physics')."""
+    """The digest named ``kind`` ('core' or 'physics'), read once per process: the sources
+    this process runs, even if the files are edited while a sweep runs."""
     if kind not in DIGEST_KINDS:
         raise ValueError(f'digest kind must be one of {DIGEST_KINDS}, got {kind!r}')
-    return core_digest() if kind == 'core' else physics_digest()
+    if kind not in _DIGESTS:
+        _DIGESTS[kind] = core_digest() if kind == 'core' else physics_digest()
+    return _DIGESTS[kind]
 
 
 def plant_hours(config, end_h=None):
