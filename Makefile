@@ -22,8 +22,6 @@ STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py setup.cfg | sha1sum | c
 
 .PHONY: venv test run bench bench-peers tradeoff clean
 
-venv: $(STAMP)
-
 # A rerun reuses the virtualenv; it is rebuilt only when the pins or the package's set-up
 # (setup.py, setup.cfg: its console scripts) change.
 $(STAMP): $(REQS) setup.py setup.cfg
@@ -37,6 +35,20 @@ $(STAMP): $(REQS) setup.py setup.cfg
 	@# The .pth file of earlier set-ups is replaced by the editable install.
 	rm -f "$$($(PY) -c 'import site; print(site.getsitepackages()[0])')/asagao_ros-src.pth"
 	rm -f $(VENV)/.installed-* && touch $@
+
+# Numba compiles each kernel on its first call (minutes here); warming compiles all of them
+# once into the on-disk cache and caches the default scene's bloom, so the first start
+# after set-up loads them in about a second. Redone after an edit to the core, whose
+# cache is then dropped (asagao_ros/core/__init__.py). python -m asagao_ros.core.warmup
+# warms by hand, e.g. for another NUMBA_CACHE_DIR.
+WARM := $(VENV)/.numba-warm
+WARM_SCENES := params/flower.yaml
+
+$(WARM): $(STAMP) $(wildcard asagao_ros/core/*.py) $(WARM_SCENES)
+	$(PY) -m asagao_ros.core.warmup --quiet $(addprefix --params-file ,$(WARM_SCENES))
+	touch $@
+
+venv: $(WARM)
 
 test: venv
 	$(PY) -m pytest -q --durations=25 test

@@ -1,0 +1,38 @@
+"""The set-up's warm-up (asagao_ros.core.warmup): what it reads and which paths it runs.
+
+Whether it leaves nothing to compile for a first start is measured where a fresh cache
+can be afforded: ``python bench/startup.py`` (the "after set-up" case counts the kernels
+compiled at that start).
+"""
+from pathlib import Path
+
+from asagao_ros.core import SimConfig, newton, warmup
+from asagao_ros.core.simulation import Simulation
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_params_files_become_the_configs_the_node_would_run():
+    assert warmup.config_from_params_file(REPO / 'params' / 'flower.yaml') == [SimConfig()]
+    fast, = warmup.config_from_params_file(REPO / 'params' / 'fast.yaml')
+    assert fast.tau_s == 5e-4
+    garden = warmup.config_from_params_file(REPO / 'params' / 'garden.yaml')
+    assert [(c.scene, c.gamma_inner, c.gamma_outer) for c in garden] == [
+        ('flower', 0.7, 0.05), ('flower', 0.5, 0.05), ('flower', 0.3, 0.05)]
+
+
+def test_the_sparse_newton_branch_is_taken_while_forced_and_only_then(monkeypatch):
+    calls = []
+    real = newton._csc
+    monkeypatch.setattr(newton, '_csc', lambda *args: calls.append(1) or real(*args))
+    sim = Simulation(SimConfig(solver='newton', **warmup.TINY_SCENES[0]))
+    sim.long_step(max_short_steps=3)
+    assert not calls                      # a tiny scene is always factored in its band
+    before = (newton.BAND_WIDEN_MAX_DOF, newton._term_bandwidth)
+    with warmup._sparse_newton():
+        report = sim.long_step(max_short_steps=3)
+    assert calls and report.short_steps >= 1
+    assert (newton.BAND_WIDEN_MAX_DOF, newton._term_bandwidth) == before
+    calls.clear()
+    sim.long_step(max_short_steps=3)
+    assert not calls                      # restored
