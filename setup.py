@@ -27,6 +27,7 @@ setup(
             'asagao_sim = asagao_ros.simulator_node:main',
             'asagao_recorder = asagao_ros.recorder_node:main',
             'asagao_render = asagao_ros.render:main',
+            'asagao_foxglove = asagao_ros.foxglove_bridge:main',
         ],
     },
 )

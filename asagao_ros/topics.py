@@ -52,6 +52,16 @@ DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 # QoS of /parameter_events: rclpy's own profile for it (keep last 1000, reliable, volatile).
 PARAMETER_EVENTS_QOS = qos_profile_parameter_events
 
+# Where asagao_foxglove serves them (msg_docs/asagao_foxglove.md): one port per WebSocket
+# subprotocol, loopback unless told otherwise.
+FOXGLOVE_HOST = '127.0.0.1'
+#: foxglove.sdk.v1, the current Foxglove app (and Foxglove's default port).
+FOXGLOVE_PORT = 8765
+FOXGLOVE_SUBPROTOCOL = 'foxglove.sdk.v1'
+#: foxglove.websocket.v1, Lichtblick and Foxglove Studio 1.x.
+FOXGLOVE_LEGACY_PORT = 8766
+FOXGLOVE_LEGACY_SUBPROTOCOL = 'foxglove.websocket.v1'
+
 #: QoS each topic is offered with.
 TOPIC_QOS = {
     FLOWER: FLOWER_QOS,

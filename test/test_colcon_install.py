@@ -16,7 +16,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = 'asagao_ros'
-EXECUTABLES = ('asagao_sim', 'asagao_recorder', 'asagao_render')
+EXECUTABLES = ('asagao_sim', 'asagao_recorder', 'asagao_render', 'asagao_foxglove')
 BUILD_TIMEOUT_S = 300
 RUN_TIMEOUT_S = 60
 

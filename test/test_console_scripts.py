@@ -65,7 +65,8 @@ def test_the_set_up_installed_every_console_script_into_the_venv():
                 if e.group == 'console_scripts'}
     assert declared == {'asagao_sim': 'asagao_ros.simulator_node:main',
                         'asagao_recorder': 'asagao_ros.recorder_node:main',
-                        'asagao_render': 'asagao_ros.render:main'}
+                        'asagao_render': 'asagao_ros.render:main',
+                        'asagao_foxglove': 'asagao_ros.foxglove_bridge:main'}
     for script in SCRIPTS:
         path = VENV / 'bin' / script
         assert path.is_file() and os.access(path, os.X_OK), f'{path} missing: run make venv'
