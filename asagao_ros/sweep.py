@@ -336,8 +336,11 @@ def local_cluster(workers):
     import logging
 
     from dask.distributed import LocalCluster
+    # The scheduler's HTTP server (health routes only, the dashboard is off) on a free
+    # loopback port, not 8787: two sweeps at once do not collide.
     return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                         host='127.0.0.1', scheduler_port=0, dashboard_address=None,
+                        scheduler_kwargs={'dashboard_address': '127.0.0.1:0'},
                         silence_logs=logging.ERROR)
 
 

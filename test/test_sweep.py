@@ -1,0 +1,146 @@
+"""asagao_ros.sweep: the same fades serially and on a 2-worker LocalCluster on loopback are
+bit-identical, a killed worker's task is rerun and the sweep completes, and a second run of
+the same grid computes nothing (the content-addressed cache). Pillar scene, 2 x 2 grid of
+gammas, 1 h of plant time (two long steps), the rest-state solver of params/pillar_rest.yaml.
+"""
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from asagao_ros import atlas, sweep
+
+# Timings and the worker's name differ between runs by nature; everything else must not.
+UNTIMED = ('wall_s', 'walls_s', 'worst_step_s', 'worker')
+
+
+def _tasks():
+    config = atlas.scene_config('pillar')
+    return atlas.atlas_tasks(config, [0.5, 0.9], [0.0, 0.2], end_h=1.0)
+
+
+def _assert_bitwise_equal(ours, theirs):
+    assert len(ours) == len(theirs)
+    for a, b in zip(ours, theirs):
+        assert 'error' not in a, a.get('error')
+        assert set(a) == set(b)
+        for name in a:
+            if name in UNTIMED:
+                continue
+            assert a[name].dtype == b[name].dtype and a[name].shape == b[name].shape, name
+            assert a[name].tobytes() == b[name].tobytes(), name
+
+
+@pytest.fixture(scope='module')
+def serial(tmp_path_factory):
+    """The grid run serially in this process: (results, stats, cache dir)."""
+    cache = str(tmp_path_factory.mktemp('serial-cache'))
+    results, stats = sweep.run(_tasks(), workers=1, cache_dir=cache, progress=False)
+    return results, stats, cache
+
+
+def test_serial_run_computes_every_fade(serial):
+    results, stats, _ = serial
+    assert (stats.where, stats.computed, stats.cached) == ('serial', 4, 0)
+    for r in results:
+        assert r['positions'].shape == (2, 84, 3)
+        assert np.all(np.isfinite(r['positions']))
+        assert r['worker'].item().endswith(f':{os.getpid()}')
+    # Different gammas, different shapes: the tasks really differ.
+    assert not np.array_equal(results[0]['positions'], results[1]['positions'])
+
+
+def test_local_cluster_of_two_workers_is_bitwise_the_serial_run(serial, tmp_path):
+    results, stats = sweep.run(_tasks(), workers=2, cache_dir=str(tmp_path), progress=False)
+    assert (stats.where, stats.workers, stats.computed) == ('LocalCluster', 2, 4)
+    # Run in the workers, not here.
+    assert all(not r['worker'].item().endswith(f':{os.getpid()}') for r in results)
+    _assert_bitwise_equal(results, serial[0])
+
+
+def test_a_killed_workers_task_is_rerun_and_the_sweep_completes(serial, tmp_path):
+    cluster = sweep.local_cluster(2)
+    from dask.distributed import Client
+    client = Client(cluster)
+    try:
+        pids = client.run(os.getpid)
+        out = {}
+
+        def sweep_in_background():
+            out['run'] = sweep.run(_tasks(), client=client, cache_dir=str(tmp_path),
+                                   progress=False)
+
+        thread = threading.Thread(target=sweep_in_background)
+        thread.start()
+        deadline = time.monotonic() + 60
+        victim = None
+        while victim is None and time.monotonic() < deadline:
+            busy = [w for w, keys in client.processing().items() if keys]
+            victim = busy[0] if busy else None
+            time.sleep(0.01)
+        assert victim is not None, 'no worker ever had a task'
+        os.kill(pids[victim], signal.SIGKILL)
+        thread.join(timeout=120)
+        assert not thread.is_alive()
+        results, stats = out['run']
+    finally:
+        client.close()
+        cluster.close()
+    assert stats.computed == 4
+    assert stats.retried >= 1
+    _assert_bitwise_equal(results, serial[0])
+
+
+def test_a_second_run_computes_nothing_and_an_interrupted_one_resumes(serial):
+    first, _, cache = serial
+    again, stats = sweep.run(_tasks(), workers=2, cache_dir=cache, progress=False)
+    # No cluster was even started.
+    assert (stats.computed, stats.cached, stats.where, stats.workers) == (0, 4, 'cache', 0)
+    _assert_bitwise_equal(again, first)
+    # A sweep stopped after three fades: only the missing one is computed.
+    tasks = _tasks()
+    missing = sweep.cache_path(cache, 'fade', tasks[2].key())
+    os.remove(missing)
+    resumed, stats = sweep.run(tasks, workers=1, cache_dir=cache, progress=False)
+    assert (stats.computed, stats.cached) == (1, 3)
+    assert os.path.exists(missing)
+    _assert_bitwise_equal(resumed, first)
+
+
+def test_the_key_is_the_content():
+    a, b = _tasks()[:2]
+    assert a.key() != b.key()                          # another gamma_i
+    assert a.key() == sweep.FadeTask(a.config, a.hours, label='other').key()
+    assert a.key('000000000000') != a.key()            # other sources
+    shorter = sweep.FadeTask(a.config, a.hours[:1])
+    assert shorter.key() != a.key() and shorter.family_key() == a.family_key()
+
+
+def test_a_worker_with_other_sources_refuses_the_task():
+    task = _tasks()[0]
+    with pytest.raises(RuntimeError, match='other asagao_ros sources'):
+        sweep.run_task(task, expected_digest='000000000000')
+
+
+def test_a_refused_configuration_is_a_result_with_its_reason():
+    task = _tasks()[0]
+    bad = sweep.FadeTask(task.config.replace(tau_s=5e-3), task.hours)
+    result = sweep.run_task(bad)
+    assert 'unstable' in result['error'].item()
+
+
+def test_the_atlas_writes_its_table_and_picture(serial, tmp_path):
+    _, _, cache = serial
+    atlas.main(['--scene', 'pillar', '--grid', '2x2', '--gamma-inner-range', '0.5', '0.9',
+                '--gamma-outer-range', '0', '0.2', '--end-hours', '1', '--workers', '1',
+                '--cache-dir', cache, '--no-progress', '--output-dir', str(tmp_path)])
+    text = (tmp_path / 'atlas.md').read_text()
+    rows = [line for line in text.splitlines() if line.startswith('| 0.')]
+    assert len(rows) == 4
+    # Every cell's crossings and inverted cells are 0 (the rest-state solver's promise).
+    assert all(line.split('|')[9:11] == [' 0 ', ' 0 '] for line in rows), rows
+    assert '4 from the cache' in text
+    assert (tmp_path / 'img' / 'atlas-pillar.png').stat().st_size > 10_000
