@@ -355,6 +355,47 @@ def test_the_bridge_subscribes_to_the_flower_only_while_a_viewer_does(live):
     assert subscribers_become(0)
 
 
+def test_the_live_layout_names_what_the_bridge_serves(live):
+    """msg_docs/foxglove-live-layout.json: every topic, service, request field and
+    diagnostics key it names is one the bridge serves."""
+    with open(REPO / 'msg_docs' / 'foxglove-live-layout.json', encoding='utf-8') as f:
+        layout = json.load(f)
+    configs = layout['configById']
+    placed = set(re.findall(r'"([\w ]+![\w-]+)"', json.dumps(layout['layout'])))
+    assert placed == set(configs)
+    kinds = {key.split('!')[0] for key in configs}
+    assert {'3D', 'Parameters', 'CallService', 'Plot', 'RawMessages'} <= kinds
+
+    async def served():
+        async with websockets.connect(live['urls'][SDK], subprotocols=[SDK],
+                                      max_size=None) as ws:
+            viewer = Viewer(ws)
+            channels = {c['topic']: c for c in (await viewer.op('advertise'))['channels']}
+            services = {s['name']: s for s in (await viewer.op('advertiseServices'))['services']}
+            diagnostics = channels['/diagnostics']
+            await viewer.send(op='subscribe', subscriptions=[{'id': 9,
+                                                              'channelId': diagnostics['id']}])
+            array = _typestore(diagnostics['schemaName'], diagnostics['schema']).deserialize_cdr(
+                await viewer.message_on(9), diagnostics['schemaName'])
+            return channels, services, {kv.key for kv in array.status[0].values}
+
+    channels, services, keys = asyncio.run(served())
+    three_d = next(v for k, v in configs.items() if k.startswith('3D!'))
+    assert three_d['followTf'] == 'asagao'
+    assert [t for t, v in three_d['topics'].items() if v['visible']] == [FLOWER]
+    for key, config in configs.items():
+        if key.startswith('CallService!'):
+            service = services[config['serviceName']]
+            fields = set(re.findall(r'^\w+ (\w+)', service['request']['schema'], re.MULTILINE))
+            assert set(json.loads(config['requestPayload'])) <= fields, key
+        if key.startswith('Plot!'):
+            for series in config['paths']:
+                assert series['value'].split('.')[0] in channels
+                assert set(re.findall(r'\{key=="(\w+)"\}', series['value'])) <= keys
+        if key.startswith('RawMessages!'):
+            assert config['topicPath'].split('.')[0] in channels
+
+
 def test_a_port_in_use_is_a_clear_error():
     (port,) = _free_ports(1)
     with socket.socket() as taken:
