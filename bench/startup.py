@@ -2,11 +2,19 @@
 
     python bench/startup.py [--scene flower|pillar] [--repeats N] [--json]
 
-A *first* start runs with an empty Numba cache (a fresh NUMBA_CACHE_DIR, so every kernel
-compiles) and an empty bloom cache (a fresh ASAGAO_CACHE_DIR, where the core keeps bent
-pillars); a *second* start reuses both directories, as every later start of an installed
-node does. Each round makes fresh directories, does one first and one second start, and
-the medians over rounds are printed (and written as JSON with --json).
+Three starts a round, side by side:
+
+* *first* (cold): an empty Numba cache (a fresh NUMBA_CACHE_DIR, so every kernel
+  compiles) and an empty bloom cache (a fresh ASAGAO_CACHE_DIR, where the core keeps bent
+  pillars), as a clone without the set-up's warm-up would start;
+* *second* (warm): the same directories again, as every later start does;
+* *after set-up*: other fresh directories, first warmed the way ``make venv`` warms
+  (``python -m asagao_ros.core.warmup --params-file params/flower.yaml``, timed apart),
+  then the node's first start: what a user gets on the first ``make run``.
+
+Each start also counts the Numba index files it wrote (kernels it had to compile): the
+after-set-up start must write none. The medians over rounds and the ratios of the medians
+are printed (and written as JSON with --json).
 
 The time is measured here, in the subscribing process: from just before ``Popen`` to the
 arrival of the first Marker (transient local, so it cannot be missed). It includes the
@@ -26,6 +34,35 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
 TIMEOUT_S = 600.0
+
+
+def _index_files(folder):
+    """{path: mtime_ns} of the Numba cache index files under ``folder``."""
+    found = {}
+    for root, _, files in os.walk(folder):
+        for name in files:
+            if name.endswith('.nbi'):
+                path = os.path.join(root, name)
+                found[path] = os.stat(path).st_mtime_ns
+    return found
+
+
+def warm_up_s(env):
+    """Seconds of the set-up's warm-up (the Makefile's command) in ``env``'s caches."""
+    cmd = [sys.executable, '-m', 'asagao_ros.core.warmup', '--quiet',
+           '--params-file', os.path.join(REPO, 'params', 'flower.yaml')]
+    begin = time.perf_counter()
+    subprocess.run(cmd, cwd=REPO, env=env, check=True, stdout=subprocess.DEVNULL,
+                   timeout=TIMEOUT_S)
+    return time.perf_counter() - begin
+
+
+def timed_start(executor, received, env, scene):
+    """(seconds to the first Marker, Numba index files written by that start)."""
+    before = _index_files(env['NUMBA_CACHE_DIR'])
+    elapsed = first_marker_s(executor, received, env, scene)
+    after = _index_files(env['NUMBA_CACHE_DIR'])
+    return elapsed, sum(1 for path, mtime in after.items() if before.get(path) != mtime)
 
 
 def first_marker_s(executor, received, env, scene):
@@ -59,7 +96,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--scene', default='flower', choices=('flower', 'pillar'))
     parser.add_argument('--repeats', type=int, default=3,
-                        help='rounds of (first, second) start (default 3)')
+                        help='rounds of (first, second, after set-up) starts (default 3)')
     parser.add_argument('--json', metavar='PATH', nargs='?', const='-',
                         help='also write the results as JSON (to stdout with no PATH)')
     args = parser.parse_args(argv)
@@ -82,35 +119,56 @@ def main(argv=None):
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
 
-    first, second = [], []
+    cases = ('first', 'second', 'after_setup')
+    times = {case: [] for case in cases}
+    compiled = {case: [] for case in cases}
+    warm_ups = []
     try:
         for round_index in range(args.repeats):
             with tempfile.TemporaryDirectory(prefix='asagao-startup-') as cache:
                 env = dict(os.environ)
                 env['PYTHONPATH'] = REPO + os.pathsep + env.get('PYTHONPATH', '')
-                env['NUMBA_CACHE_DIR'] = os.path.join(cache, 'numba')
-                env['ASAGAO_CACHE_DIR'] = os.path.join(cache, 'asagao')
-                first.append(first_marker_s(executor, received, env, args.scene))
-                second.append(first_marker_s(executor, received, env, args.scene))
-            print(f'round {round_index + 1}: first start {first[-1]:.2f} s, '
-                  f'second start {second[-1]:.2f} s', file=sys.stderr, flush=True)
+                for case in cases:
+                    # first and second share one pair of caches, after_setup has its own.
+                    own = 'setup' if case == 'after_setup' else 'plain'
+                    env['NUMBA_CACHE_DIR'] = os.path.join(cache, own, 'numba')
+                    env['ASAGAO_CACHE_DIR'] = os.path.join(cache, own, 'asagao')
+                    if case == 'after_setup':
+                        warm_ups.append(warm_up_s(env))
+                    elapsed, count = timed_start(executor, received, env, args.scene)
+                    times[case].append(elapsed)
+                    compiled[case].append(count)
+            print(f'round {round_index + 1}: first start {times["first"][-1]:.2f} s '
+                  f'({compiled["first"][-1]} kernels compiled), second start '
+                  f'{times["second"][-1]:.2f} s, after set-up (warm-up '
+                  f'{warm_ups[-1]:.1f} s) {times["after_setup"][-1]:.2f} s '
+                  f'({compiled["after_setup"][-1]} compiled)', file=sys.stderr, flush=True)
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
 
+    median = {case: statistics.median(times[case]) for case in cases}
     result = {
         'scene': args.scene,
         'repeats': args.repeats,
-        'first_start_s': {'median': statistics.median(first), 'all': first},
-        'second_start_s': {'median': statistics.median(second), 'all': second},
+        **{f'{case}_start_s': {'median': median[case], 'all': times[case]}
+           for case in cases},
+        'kernels_compiled': compiled,
+        'warm_up_s': {'median': statistics.median(warm_ups), 'all': warm_ups},
+        'ratio_first_to_after_setup': median['first'] / median['after_setup'],
+        'ratio_after_setup_to_second': median['after_setup'] / median['second'],
         'measured': 'process start to the first ~/flower Marker received',
         'python': sys.version.split()[0],
         'cpu_count': os.cpu_count(),
     }
     print(f'asagao_sim start-up ({args.scene}, median of {args.repeats}): first start '
-          f'(empty caches) {result["first_start_s"]["median"]:.2f} s, second start '
-          f'{result["second_start_s"]["median"]:.2f} s')
+          f'(empty caches) {median["first"]:.2f} s, second start {median["second"]:.2f} s, '
+          f'first start after set-up {median["after_setup"]:.2f} s '
+          f'(warm-up {result["warm_up_s"]["median"]:.1f} s, '
+          f'{max(compiled["after_setup"])} kernels left to compile); first / after set-up '
+          f'{result["ratio_first_to_after_setup"]:.1f}x, after set-up / second '
+          f'{result["ratio_after_setup_to_second"]:.2f}x')
     if args.json:
         text = json.dumps(result, indent=2)
         if args.json == '-':
