@@ -292,26 +292,9 @@ def main(argv=None):
     load_start = os.getloadavg()[0]
     scenes = SCENES if args.scene == 'both' else (args.scene,)
     sections = []
-    for scene in scenes:
-        config = scene_config(scene, args.params_file)
-        ni, no = getattr(args, f'{scene}_grid') or args.grid
-        gammas_inner = grid_values(ni, *args.gamma_inner_range)
-        gammas_outer = grid_values(no, *args.gamma_outer_range)
-        tasks = atlas_tasks(config, gammas_inner, gammas_outer, args.end_hours)
-        end_h = config.fade_duration_h if args.end_hours is None else args.end_hours
-        print(f'{scene}: {ni} x {no} fades ({config.solver})', file=sys.stderr, flush=True)
-        results, stats = sweep.run(tasks, **run_options)
-        image = f'atlas-{scene}.png'
-        picture(config, gammas_inner, gammas_outer, results,
-                os.path.join(args.output_dir, 'img', image), end_h)
-        sections.append(scene_section(config, gammas_inner, gammas_outer, results, stats,
-                                      image, end_h))
-        for task, result in zip(tasks, results):
-            s = summary(result)
-            print(f'{task.label}: ' + (s['error'] if 'error' in s else
-                  f"curl {s['tip_curl_deg']:.1f} deg, shrink {s['shrink_ratio']:.3f}, "
-                  f"{s['self_intersections']} crossings, {s['inverted_cells']} inverted, "
-                  f"{s['wall_s']:.1f} s"), flush=True)
+    with sweep.executor_from(args) as executor:
+        for scene in scenes:
+            sections.append(_scene(scene, args, executor, run_options))
     command = 'python -m asagao_ros.atlas ' + ' '.join(
         sys.argv[1:] if argv is None else argv)
     meta = {'command': command.strip(), 'date': time.strftime('%Y-%m-%d'),
@@ -322,6 +305,28 @@ def main(argv=None):
     with open(path, 'w', encoding='utf-8') as f:
         f.write(page(sections, meta))
     print(f'wrote {path} ({meta["total_s"]:.0f} s)', file=sys.stderr)
+
+
+def _scene(scene, args, executor, run_options):
+    """Fade one scene's grid, draw it; returns its markdown section."""
+    config = scene_config(scene, args.params_file)
+    ni, no = getattr(args, f'{scene}_grid') or args.grid
+    gammas_inner = grid_values(ni, *args.gamma_inner_range)
+    gammas_outer = grid_values(no, *args.gamma_outer_range)
+    tasks = atlas_tasks(config, gammas_inner, gammas_outer, args.end_hours)
+    end_h = config.fade_duration_h if args.end_hours is None else args.end_hours
+    print(f'{scene}: {ni} x {no} fades ({config.solver})', file=sys.stderr, flush=True)
+    results, stats = sweep.run(tasks, executor=executor, **run_options)
+    image = f'atlas-{scene}.png'
+    picture(config, gammas_inner, gammas_outer, results,
+            os.path.join(args.output_dir, 'img', image), end_h)
+    for task, result in zip(tasks, results):
+        s = summary(result)
+        print(f'{task.label}: ' + (s['error'] if 'error' in s else
+              f"curl {s['tip_curl_deg']:.1f} deg, shrink {s['shrink_ratio']:.3f}, "
+              f"{s['self_intersections']} crossings, {s['inverted_cells']} inverted, "
+              f"{s['wall_s']:.1f} s"), flush=True)
+    return scene_section(config, gammas_inner, gammas_outer, results, stats, image, end_h)
 
 
 if __name__ == '__main__':

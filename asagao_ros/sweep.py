@@ -10,9 +10,10 @@ task order:
 - ``scheduler='tcp://HOST:PORT'``: an existing Dask cluster. Its workers must import
   this same checkout of ``asagao_ros``: a worker whose sources differ refuses the task.
 
-A task's key is the sha1 of its configuration, plant times, caps and the digest of the
-sources its result depends on (every file of ``asagao_ros/core`` and this module; a
-reference fade only the physics, :func:`physics_digest`). Each result is written to the
+A task's key is the sha1 of its configuration, plant times, caps, the version of what a
+task records (:data:`RESULT_VERSION`) and the digest of the sources its result depends on
+(every file of ``asagao_ros/core``; a reference fade only the physics,
+:func:`physics_digest`). Each result is written to the
 cache by the client as soon as it arrives, so a rerun computes only what changed and an
 interrupted sweep resumes where it stopped. A worker that dies mid-task (killed, out of
 memory) is replaced by its nanny and the scheduler runs the task again elsewhere.
@@ -39,6 +40,9 @@ CORE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'core')
 PHYSICS_SOURCES = ('topology.py', 'bloom.py', 'wilt.py', 'kernels.py', 'collision.py',
                    'relaxation.py', 'simulation.py', 'stability.py')
 DIGEST_KINDS = ('core', 'physics')
+# What run_task records, in the key: raised whenever _one_fade records something else, so
+# that an edit elsewhere in this module (progress, executor) keeps the cache valid.
+RESULT_VERSION = 1
 # A task's wall times are its stepping only; the first task in a process would also pay
 # for loading (or compiling) the kernels, so each process warms up a solver's kernels
 # once, before its first fade with that solver.
@@ -54,10 +58,10 @@ def _digest(paths):
 
 
 def core_digest():
-    """sha1 (12 hex digits) of every source file of ``asagao_ros/core`` and of this
-    module: what a fade's result depends on (solvers included)."""
+    """sha1 (12 hex digits) of every source file of ``asagao_ros/core``: what a fade's
+    result depends on (solvers included)."""
     names = sorted(n for n in os.listdir(CORE_DIR) if n.endswith('.py'))
-    return _digest([os.path.join(CORE_DIR, n) for n in names] + [os.path.abspath(__file__)])
+    return _digest([os.path.join(CORE_DIR, n) for n in names])
 
 
 def physics_digest():
@@ -119,7 +123,7 @@ class FadeTask:
                 'repeats': self.repeats,
                 'repeat_below_s': None if math.isinf(self.repeat_below_s)
                 else self.repeat_below_s,
-                'digest_kind': self.digest_kind,
+                'digest_kind': self.digest_kind, 'result_version': RESULT_VERSION,
                 'digest': digest_of(self.digest_kind) if digest is None else digest}
 
     def key(self, digest=None):
@@ -156,7 +160,8 @@ def _warm_up(solver, residual):
 
 
 def _one_fade(task, record):
-    """Fade once; returns (per-step record dict or None, final positions, total wall)."""
+    """Fade once; returns ((per-step record, bloom) or None, final positions [N, 3] m,
+    total and slowest long step's wall time [s])."""
     from asagao_ros.core import quasistatic
     from asagao_ros.core.simulation import Simulation
     sim = Simulation(task.config)
@@ -166,12 +171,13 @@ def _one_fade(task, record):
         'tip_radius_m', 'tip_height_m', 'tip_curl_deg', 'flower_radius_m', 'curls_deg',
         'positions')}
     bloom = dict(positions=sim.bloom_positions.copy(), **sim.tip_metrics())
-    total = 0.0
+    total = slowest = 0.0
     for h in task.hours:
         start = time.perf_counter()
         report = sim.long_step(h - sim.plant_time_h, max_short_steps=task.max_short_steps)
         wall = time.perf_counter() - start
         total += wall
+        slowest = max(slowest, wall)
         if not record:
             continue
         steps['hours'].append(sim.plant_time_h)
@@ -190,7 +196,7 @@ def _one_fade(task, record):
             steps[name].append(value)
         steps['curls_deg'].append(sim.pillar_curls_deg())
         steps['positions'].append(sim.positions.copy())
-    return (steps, bloom) if record else None, sim.positions.copy(), total
+    return (steps, bloom) if record else None, sim.positions.copy(), total, slowest
 
 
 def run_task(task, expected_digest=None):
@@ -216,14 +222,16 @@ def run_task(task, expected_digest=None):
     with threadpool_limits(limits=1):
         _warm_up(task.config.solver, task.equilibrium_residual)
         try:
-            (steps, bloom), final, total = _one_fade(task, record=True)
-            walls, worst = [total], [max(steps['wall_s'], default=0.0)]
-            while len(walls) < task.repeats and total < task.repeat_below_s:
-                _, again, total = _one_fade(task, record=False)
-                if not np.array_equal(again, final):
+            (steps, bloom), final, total, slowest = _one_fade(task, record=True)
+            walls, worst = [total], [slowest]
+            # Only fades quicker than repeat_below_s are timed again (bounds the sweep).
+            while len(walls) < task.repeats and walls[0] < task.repeat_below_s:
+                _, again, total, slowest = _one_fade(task, record=False)
+                if again.tobytes() != final.tobytes():
                     raise RuntimeError(f'{task.label or task.config}: a repeat of the fade '
                                        'ended elsewhere (the fade is not deterministic)')
                 walls.append(total)
+                worst.append(slowest)
         except (ValueError, FloatingPointError) as err:
             return {'error': np.asarray(f'{type(err).__name__}: {err}'),
                     'worker': np.asarray(_where())}
@@ -344,17 +352,76 @@ def local_cluster(workers):
                         silence_logs=logging.ERROR)
 
 
-def run(tasks, *, workers=None, scheduler=None, client=None, cache_dir=None, prefix='fade',
-        use_cache=True, progress=True, stream=None):
+class Executor:
+    """Where a sweep's fades run, shared by several :func:`run` calls: serially here
+    (``workers=1``), a LocalCluster of ``workers`` processes (default one per core), the
+    cluster of ``scheduler`` ('tcp://HOST:PORT') or an existing dask ``client``. The
+    cluster or connection is made on first need (a sweep found in the cache starts
+    nothing) and closed by :meth:`close` (or the ``with`` block) if it made it."""
+
+    def __init__(self, workers=None, scheduler=None, client=None):
+        self.workers, self.scheduler, self._client = workers, scheduler, client
+        self._own = []
+
+    @property
+    def serial(self):
+        """True when the fades run in this process."""
+        return self._client is None and self.scheduler is None and \
+            (self.workers or os.cpu_count()) == 1
+
+    @property
+    def where(self):
+        """'serial', 'LocalCluster' or the scheduler's address."""
+        if self.serial:
+            return 'serial'
+        if self._client is not None and not self._own:
+            return str(self._client.scheduler.address)
+        return 'LocalCluster' if self.scheduler is None else str(self.scheduler)
+
+    def client(self, warm=()):
+        """The dask Client, made now if needed. ``warm``: (solver, residual) pairs whose
+        kernels are compiled here first, so that a new LocalCluster's workers load them
+        from Numba's on-disk cache instead of each compiling them again."""
+        if self._client is None:
+            from dask.distributed import Client
+            if self.scheduler is None:
+                for solver, residual in sorted(set(warm)):
+                    _warm_up(solver, residual)
+                cluster = local_cluster(self.workers or os.cpu_count())
+                self._own.append(cluster)
+                self._client = Client(cluster)
+            else:
+                self._client = Client(self.scheduler)
+            self._own.insert(0, self._client)
+        return self._client
+
+    def close(self):
+        """Close the client and cluster this executor made (not a caller's client)."""
+        for thing in self._own:
+            thing.close()
+        if self._own:
+            self._client = None
+        self._own = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def run(tasks, *, workers=None, scheduler=None, client=None, executor=None, cache_dir=None,
+        prefix='fade', use_cache=True, progress=True, stream=None):
     """Results of ``tasks`` (a list of :class:`FadeTask`), in order, and a
     :class:`SweepStats`.
 
-    Cached results are read from ``cache_dir`` (default :func:`default_cache_dir`); the
-    others run serially here (``workers=1``), on a new LocalCluster of ``workers``
-    processes (default one per core), on the cluster of ``scheduler`` ('tcp://HOST:PORT')
-    or through an existing ``client``. Each is stored as it arrives (``use_cache=False``:
-    nothing is read, everything is computed and stored). A task that raises stops the
-    sweep with its error; a worker that dies is replaced and its task rerun.
+    Cached results are read from ``cache_dir`` (default :func:`default_cache_dir`, files
+    ``<prefix>-<key>.npz``); the others run on ``executor`` (default a new
+    :class:`Executor` of ``workers``, ``scheduler`` or ``client``, closed at the end).
+    Each is stored as it arrives, with its ``key`` and ``family_key``
+    (``use_cache=False``: nothing is read, everything is computed and stored). A task
+    that raises stops the sweep with its error; a worker that dies is replaced and its
+    task rerun.
     """
     start = time.perf_counter()
     cache_dir = default_cache_dir() if cache_dir is None else cache_dir
@@ -371,45 +438,35 @@ def run(tasks, *, workers=None, scheduler=None, client=None, cache_dir=None, pre
     bar = Progress(len(tasks), done=stats.cached, stream=stream, enabled=progress)
 
     def finish(key, result, label):
+        task = tasks[todo[key][0]]
+        result = dict(result, key=np.asarray(key),
+                      family_key=np.asarray(task.family_key(digests[task.digest_kind])))
         store_result(paths[todo[key][0]], result)
         for i in todo[key]:
             results[i] = result
         stats.computed += 1
         bar.advance(label)
 
-    if not todo:
-        stats.where = 'cache'
-    elif client is None and scheduler is None and (workers or os.cpu_count()) == 1:
-        stats.workers, stats.where = 1, 'serial'
-        for key, idx in todo.items():
-            task = tasks[idx[0]]
-            finish(key, run_task(task), task.label)
-    else:
-        own = None
-        try:
-            if client is None:
-                from dask.distributed import Client
-                if scheduler is None:
-                    # Compiled once here, the kernels are in Numba's on-disk cache when the
-                    # workers start: they load them instead of each compiling them again.
-                    for solver, residual in {(tasks[i[0]].config.solver,
-                                              tasks[i[0]].equilibrium_residual)
-                                             for i in todo.values()}:
-                        _warm_up(solver, residual)
-                    own = local_cluster(workers or os.cpu_count())
-                    client = Client(own)
-                else:
-                    client = Client(scheduler)
-                    own = client
-            stats.where = 'LocalCluster' if scheduler is None and own is not None else \
-                str(client.scheduler.address)
-            stats.workers = len(client.scheduler_info(n_workers=-1)['workers'])
-            _run_on(client, tasks, todo, digests, finish, stats)
-        finally:
-            if own is not None:
-                closing = [own] if own is client else [client, own]
-                for thing in closing:
-                    thing.close()
+    mine = executor is None
+    executor = Executor(workers, scheduler, client) if mine else executor
+    try:
+        if not todo:
+            stats.where = 'cache'
+        elif executor.serial:
+            stats.workers, stats.where = 1, 'serial'
+            for key, idx in todo.items():
+                task = tasks[idx[0]]
+                finish(key, run_task(task), task.label)
+        else:
+            dask_client = executor.client(warm=[(tasks[i[0]].config.solver,
+                                                 tasks[i[0]].equilibrium_residual)
+                                                for i in todo.values()])
+            stats.where = executor.where
+            stats.workers = len(dask_client.scheduler_info(n_workers=-1)['workers'])
+            _run_on(dask_client, tasks, todo, digests, finish, stats)
+    finally:
+        if mine:
+            executor.close()
     stats.wall_s = time.perf_counter() - start
     return results, stats
 
@@ -467,8 +524,14 @@ def add_arguments(parser):
 
 
 def options(args):
-    """The keyword arguments of :func:`run` from parsed :func:`add_arguments` options."""
+    """The keyword arguments of :func:`run` but the executor, from parsed
+    :func:`add_arguments` options."""
+    return dict(cache_dir=args.cache_dir, use_cache=not args.no_cache,
+                progress=not args.no_progress)
+
+
+def executor_from(args):
+    """An :class:`Executor` from parsed :func:`add_arguments` options."""
     if args.workers is not None and args.workers < 1:
         raise SystemExit('--workers must be >= 1')
-    return dict(workers=args.workers, scheduler=args.scheduler, cache_dir=args.cache_dir,
-                use_cache=not args.no_cache, progress=not args.no_progress)
+    return Executor(workers=args.workers, scheduler=args.scheduler)

@@ -1,6 +1,7 @@
 """The reference fade every accuracy figure is measured against, and the error measure.
 
-    python bench/reference.py --scene flower [--hours 5] [--cap 400000]   # compute and cache
+    python bench/reference.py --scene flower|pillar|both [--hours 5] [--cap 400000]
+                              [--workers N | --scheduler tcp://HOST:PORT]   # compute and cache
 
 The reference is the paper's own dynamics (the exponential integrator, 2.4 (3)-(6)) on the
 same scene, gammas and contacts, run per long step to a force residual of
@@ -13,7 +14,8 @@ the penalty's force field has no zero) the dynamics never settle; the reference 
 where they are at the cap, and its own residual is stored beside it, so a table can say
 where no rest state exists.
 
-Cached under ``bench/.cache/`` keyed by the configuration, the plant times, the residual,
+Computed through :mod:`asagao_ros.sweep` (several references at once run in parallel) and
+cached under ``bench/.cache/`` keyed by the configuration, the plant times, the residual,
 the cap and the source of the core's physics (an edit to a kernel makes a new reference).
 
 Error of a run against the reference, per long step: RMS and largest node distance [mm],
@@ -22,37 +24,28 @@ tip curl difference [deg] (largest over the pillars) and the run's largest resid
 at another resolution D are compared at the nodes of the common cross-sections.
 """
 import argparse
-import dataclasses
-import hashlib
-import json
+import glob
 import math
 import os
-import sys
-import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
+import _common  # noqa: F401  (puts the repository on sys.path)
 
+from asagao_ros import sweep  # noqa: E402
 from asagao_ros.core import quasistatic  # noqa: E402
-from asagao_ros.core.simulation import SimConfig, Simulation  # noqa: E402
+from asagao_ros.core.simulation import SimConfig  # noqa: E402
 
-CACHE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), '.cache')
+CACHE_DIR = os.path.join(_common.BENCH, '.cache')
+CACHE_PREFIX = 'reference'
 REFERENCE_RESIDUAL_N = 1e-8
 DEFAULT_CAP = {'pillar': 1_000_000, 'flower': 250_000}
 # The physics a reference depends on (not the solver, not the node).
-_PHYSICS = ('topology.py', 'bloom.py', 'wilt.py', 'kernels.py', 'collision.py',
-            'relaxation.py', 'simulation.py', 'stability.py')
-
-
-def physics_digest():
-    """sha1 of the core's physics sources, so a changed kernel makes a new reference."""
-    here = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'asagao_ros', 'core')
-    digest = hashlib.sha1()
-    for name in _PHYSICS:
-        with open(os.path.join(here, name), 'rb') as f:
-            digest.update(name.encode() + f.read())
-    return digest.hexdigest()[:12]
+_PHYSICS = sweep.PHYSICS_SOURCES
+physics_digest = sweep.physics_digest
+plant_hours = sweep.plant_hours
+# Per-long-step arrays of a stored reference (a longer one is cut to a shorter fade's).
+_PER_STEP = ('hours', 'positions', 'residual_n', 'short_steps', 'curls_deg', 'wall_s')
 
 
 def reference_config(config):
@@ -71,68 +64,77 @@ def _damping(cfg):
     return cfg.alpha * math.sqrt(k_max * cfg.node_mass_kg)
 
 
-def _key(cfg, hours, cap):
-    fields = dataclasses.asdict(cfg)
-    text = json.dumps([fields, [round(h, 9) for h in hours], cap, physics_digest()],
-                      sort_keys=True, default=str)
-    return hashlib.sha1(text.encode()).hexdigest()[:16]
-
-
-def plant_hours(cfg, end_h=None):
-    """Plant times [h] of the long steps of a fade to ``end_h`` (default the fade)."""
-    end = cfg.fade_duration_h if end_h is None else end_h
-    count = int(round(end / cfg.long_step_h))
-    return [cfg.long_step_h * (k + 1) for k in range(count)]
-
-
-def load_or_compute(config, *, end_h=None, cap=None, verbose=False):
-    """The reference of ``config``'s scene: dict with ``hours`` [K], ``positions``
-    [K, N, 3] m, ``residual_n`` [K], ``short_steps`` [K], ``curls_deg`` [K, P],
-    ``bloom`` [N, 3]. Computed once, then read from ``bench/.cache``."""
+def reference_task(config, *, end_h=None, cap=None):
+    """The :class:`asagao_ros.sweep.FadeTask` of ``config``'s reference fade to ``end_h``
+    (default the whole fade), ``cap`` short steps per long step at most."""
     cfg = reference_config(config)
-    hours = plant_hours(cfg, end_h)
     cap = DEFAULT_CAP[cfg.scene] if cap is None else int(cap)
-    key = _key(cfg, hours, cap)
-    path = os.path.join(CACHE_DIR, f'reference-{cfg.scene}-{key}.npz')
-    if os.path.exists(path):
-        with np.load(path) as data:
-            return {name: data[name] for name in data.files}
-    # A longer cached fade of the same configuration serves a shorter one.
-    for name in sorted(os.listdir(CACHE_DIR)) if os.path.isdir(CACHE_DIR) else ():
-        if not name.startswith(f'reference-{cfg.scene}-'):
+    return sweep.FadeTask(cfg, plant_hours(cfg, end_h), max_short_steps=cap,
+                          equilibrium_residual=True, digest_kind='physics',
+                          label=f'reference {cfg.scene}')
+
+
+def _as_reference(result, steps=None):
+    """A sweep result as the reference dict (its residual is the equilibrium residual),
+    cut to its first ``steps`` long steps."""
+    n = len(result['hours']) if steps is None else steps
+    out = {name: result[name][:n] for name in _PER_STEP if name != 'residual_n'}
+    out['residual_n'] = result['equilibrium_residual_n'][:n]
+    out['bloom'] = result['bloom_positions']
+    out['config_key'] = result['family_key']
+    return out
+
+
+def _longer_cached(task):
+    """A cached reference of the same configuration and cap over more long steps, or None."""
+    family = task.family_key()
+    for path in sorted(glob.glob(os.path.join(CACHE_DIR, f'{CACHE_PREFIX}-*.npz'))):
+        data = sweep.load_result(path)
+        if data is not None and 'family_key' in data and \
+                str(data['family_key']) == family and len(data['hours']) >= len(task.hours):
+            return data
+    return None
+
+
+def load_or_compute_many(configs, *, end_h=None, cap=None, verbose=False, executor=None,
+                         **run_options):
+    """The references of ``configs`` (a list; ``end_h`` and ``cap`` a value or a list of
+    one per config), computed as one sweep (:mod:`asagao_ros.sweep`: in parallel, on
+    ``executor`` or the one ``run_options`` name) where ``bench/.cache`` does not hold
+    them already; a longer cached fade of the same configuration serves a shorter one."""
+    count = len(configs)
+    ends = end_h if isinstance(end_h, (list, tuple)) else [end_h] * count
+    caps = cap if isinstance(cap, (list, tuple)) else [cap] * count
+    tasks = [reference_task(c, end_h=e, cap=k) for c, e, k in zip(configs, ends, caps)]
+    refs = [None] * count
+    missing = []
+    for i, task in enumerate(tasks):
+        if os.path.exists(sweep.cache_path(CACHE_DIR, CACHE_PREFIX, task.key())):
+            missing.append(i)       # exactly this fade is cached: the sweep reads it
             continue
-        with np.load(os.path.join(CACHE_DIR, name)) as data:
-            if str(data['config_key']) == _key(cfg, [], cap) and \
-                    len(data['hours']) >= len(hours):
-                n = len(hours)
-                return {k: (data[k][:n] if k in ('hours', 'positions', 'residual_n',
-                                                  'short_steps', 'curls_deg', 'wall_s')
-                            else data[k]) for k in data.files}
-    sim = Simulation(cfg)
-    out = {'hours': [], 'positions': [], 'residual_n': [], 'short_steps': [],
-           'curls_deg': [], 'wall_s': []}
-    for h in hours:
-        start = time.perf_counter()
-        report = sim.long_step(h - sim.plant_time_h, max_short_steps=cap)
-        wall = time.perf_counter() - start
-        residual = quasistatic.equilibrium_residual(sim)
-        out['hours'].append(h)
-        out['positions'].append(sim.positions.copy())
-        out['residual_n'].append(residual)
-        out['short_steps'].append(report.short_steps)
-        out['curls_deg'].append(sim.pillar_curls_deg())
-        out['wall_s'].append(wall)
-        if verbose:
-            print(f'reference {cfg.scene} {h:4.1f} h: {report.short_steps:8d} short steps, '
-                  f'{wall:7.1f} s, residual {residual:.2e} N', flush=True)
-    data = {k: np.asarray(v) for k, v in out.items()}
-    data['bloom'] = sim.bloom_positions.copy()
-    data['config_key'] = np.asarray(_key(cfg, [], cap))
-    os.makedirs(CACHE_DIR, exist_ok=True)
-    tmp = path + f'.{os.getpid()}.tmp.npz'
-    np.savez_compressed(tmp, **data)
-    os.replace(tmp, path)
-    return data
+        longer = _longer_cached(task)
+        if longer is not None:
+            refs[i] = _as_reference(longer, len(task.hours))
+        else:
+            missing.append(i)
+    results, _ = sweep.run([tasks[i] for i in missing], executor=executor,
+                           cache_dir=CACHE_DIR, prefix=CACHE_PREFIX,
+                           progress=verbose or run_options.pop('progress', False),
+                           **run_options)
+    for i, result in zip(missing, results):
+        if 'error' in result:
+            raise RuntimeError(f'{tasks[i].label}: {result["error"]}')
+        refs[i] = _as_reference(result)
+    return refs
+
+
+def load_or_compute(config, *, end_h=None, cap=None, verbose=False, **run_options):
+    """The reference of ``config``'s scene: dict with ``hours`` [K], ``positions``
+    [K, N, 3] m, ``residual_n`` [K] (springs, gravity and resting contacts),
+    ``short_steps`` [K], ``curls_deg`` [K, P], ``wall_s`` [K], ``bloom`` [N, 3]. Computed
+    once (on the executor of ``run_options``), then read from ``bench/.cache``."""
+    return load_or_compute_many([config], end_h=end_h, cap=cap, verbose=verbose,
+                                **run_options)[0]
 
 
 def comparable_nodes(topology_run, topology_ref):
@@ -166,15 +168,22 @@ def step_error(sim, reference, k, nodes=None):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--scene', default='flower', choices=('pillar', 'flower'))
+    parser.add_argument('--scene', default='flower', choices=('pillar', 'flower', 'both'))
     parser.add_argument('--hours', type=float, default=None)
     parser.add_argument('--cap', type=int, default=None)
+    sweep.add_arguments(parser)
     args = parser.parse_args(argv)
-    ref = load_or_compute(SimConfig(scene=args.scene), end_h=args.hours, cap=args.cap,
-                          verbose=True)
-    for h, r, n in zip(ref['hours'], ref['residual_n'], ref['short_steps']):
-        print(f'{h:4.1f} h  {int(n):8d} short steps  residual {r:.2e} N')
-
+    scenes = ('pillar', 'flower') if args.scene == 'both' else (args.scene,)
+    options = sweep.options(args)
+    options.pop('cache_dir')    # references live in bench/.cache
+    with sweep.executor_from(args) as executor:
+        refs = load_or_compute_many([SimConfig(scene=s) for s in scenes], end_h=args.hours,
+                                    cap=args.cap, executor=executor, **options)
+    for scene, ref in zip(scenes, refs):
+        print(f'reference {scene}:')
+        for h, r, n, w in zip(ref['hours'], ref['residual_n'], ref['short_steps'],
+                              ref['wall_s']):
+            print(f'{h:4.1f} h  {int(n):8d} short steps  {w:7.1f} s  residual {r:.2e} N')
 
 if __name__ == '__main__':
     main()
