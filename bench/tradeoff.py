@@ -1,7 +1,8 @@
 """Speed against accuracy: every speed knob of the core, measured on the pillar and the
 flower against one reference, as a table and a plot.
 
-    python bench/tradeoff.py [--quick] [--repeats 3] [--json] [--no-write]
+    python bench/tradeoff.py [--quick [--write]] [--repeats 3] [--json] [--no-write]
+                             [--workers N | --scheduler tcp://HOST:PORT]
 
 Each setting fades the scene (gamma_i 0.7, gamma_o 0.05) from the bloom for the plant time
 (5 h; ``--quick``: the pillar to 1.5 h and the flower's first long step) and is compared,
@@ -15,13 +16,18 @@ residual tolerance, resolution D, collision scope (none / tips_first / all), the
 axis window against the grid, the fixed lower half, and the presets of ``params/``.
 Scene costs: a garden of N flowers and resolution D, per long step.
 
+The fades (references and settings) run through :mod:`asagao_ros.sweep`: a LocalCluster
+with one worker per core by default (each setting timed in one single-threaded worker;
+``--workers 1`` times them serially as before), cached by content, so a rerun only fades
+what changed. The scene costs are timed here, serially.
+
 Writes ``msg_docs/tradeoff.md`` (the table) and ``msg_docs/img/tradeoff.png`` (wall time
-against RMS error, one labelled point per setting) unless ``--no-write``.
+against RMS error, one labelled point per setting) unless ``--no-write``; a ``--quick`` run
+writes them into ``build/bench-quick/`` instead, unless ``--write``.
 """
 import argparse
 import dataclasses
 import json
-import math
 import os
 import statistics
 import sys
@@ -29,20 +35,17 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import yaml
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.join(HERE, '..'))
-sys.path.insert(0, HERE)
+import _common
+import reference
 
-import reference  # noqa: E402
-
+from asagao_ros import sweep  # noqa: E402
 from asagao_ros.core import quasistatic  # noqa: E402
 from asagao_ros.core.simulation import SimConfig, Simulation  # noqa: E402
 
-REPO = os.path.join(HERE, '..')
-TABLE_PATH = os.path.join(REPO, 'msg_docs', 'tradeoff.md')
-PLOT_PATH = os.path.join(REPO, 'msg_docs', 'img', 'tradeoff.png')
+REPO = _common.REPO
+TABLE_NAME = 'tradeoff.md'
+PLOT_NAME = os.path.join('img', 'tradeoff.png')
 PRESETS = ('paper', 'accurate', 'fast', 'live')
 # Settings slower than this are timed once (the full sweep stays under 10 minutes).
 REPEAT_BELOW_S = 5.0
@@ -109,8 +112,7 @@ def settings(quick):
 
 def preset_values(name):
     """{key: value} of params/<name>.yaml."""
-    with open(os.path.join(REPO, 'params', f'{name}.yaml'), encoding='utf-8') as f:
-        return yaml.safe_load(f)['/**']['ros__parameters']
+    return _common.preset_values(name)
 
 
 def preset_setting(name):
@@ -125,52 +127,40 @@ def base_config(scene):
     return SimConfig(scene=scene)
 
 
-def fade(setting, end_h):
-    """Run one fade; returns (wall_s, sim_after, per-step list of (sim snapshot dict))."""
+def setting_task(setting, end_h, repeats):
+    """The sweep task of one setting: its fade to ``end_h``, timed ``repeats`` times if
+    one fade takes under REPEAT_BELOW_S."""
+    cfg = base_config(setting.scene).replace(**setting.overrides)
+    return sweep.FadeTask(cfg, reference.plant_hours(cfg, end_h), repeats=repeats,
+                          repeat_below_s=REPEAT_BELOW_S,
+                          label=f'{setting.scene} {setting.label}')
+
+
+def measure(setting, result, refs):
+    """The row of one setting from its fade (a sweep result): time (median of the
+    repeats) and error against the reference, the worst over the long steps."""
+    if 'error' in result:
+        raise RuntimeError(f'{setting.scene} {setting.label}: {result["error"]}')
     cfg = base_config(setting.scene).replace(**setting.overrides)
     sim = Simulation(cfg)
-    states = []
-    walls = []
-    steps = 0
-    converged = 0
-    for h in reference.plant_hours(cfg, end_h):
-        start = time.perf_counter()
-        rep = sim.long_step(h - sim.plant_time_h)
-        walls.append(time.perf_counter() - start)
-        steps += rep.short_steps
-        converged += rep.settled
-        states.append(sim.positions.copy())
-    return sum(walls), sim, states, steps, converged, max(walls)
-
-
-def measure(setting, end_h, repeats, refs):
-    """Time (median of repeats) and error of one setting."""
-    wall, sim, states, steps, converged, worst_step = fade(setting, end_h)
-    walls = [wall]
-    worst_steps = [worst_step]
-    if wall < REPEAT_BELOW_S:
-        for _ in range(repeats - 1):
-            again = fade(setting, end_h)
-            walls.append(again[0])
-            worst_steps.append(again[5])
     ref_sim, ref = refs[setting.scene]
     nodes = reference.comparable_nodes(sim.topology, ref_sim.topology)
     errors = []
-    penetrations = 0
-    for k, x in enumerate(states):
+    for k, x in enumerate(result['positions']):
         sim.positions[:] = x
         sim.plant_time_h = float(ref['hours'][k])
         sim._update_rest_lengths()
         errors.append(reference.step_error(sim, ref, k, nodes))
-    penetrations = sim.penetrations()
     worst = {key: max(e[key] for e in errors) for key in errors[0]}
+    walls = [float(w) for w in result['walls_s']]
     return {
         'scene': setting.scene, 'label': setting.label, 'knob': setting.knob,
         'preset': setting.preset, 'solver': setting.solver,
-        'wall_s': statistics.median(walls), 'walls_s': walls, 'steps': steps,
-        'worst_step_s': statistics.median(worst_steps),
-        'long_steps': len(states), 'converged': converged,
-        'penetrations_end': penetrations, **worst,
+        'wall_s': statistics.median(walls), 'walls_s': walls,
+        'steps': int(np.sum(result['short_steps'])),
+        'worst_step_s': statistics.median(float(w) for w in result['worst_step_s']),
+        'long_steps': int(result['hours'].size), 'converged': int(np.sum(result['settled'])),
+        'penetrations_end': int(result['penetrations'][-1]), **worst,
         'per_step': errors,
     }
 
@@ -235,7 +225,9 @@ def markdown(results, costs, meta):
         'worst over the long steps of the RMS and the largest node distance, the tip curl '
         'difference and the largest residual force (springs, gravity, resting contacts). '
         f'Time: the stepping only, the median of {meta["repeats"]} runs for rows under '
-        f'{REPEAT_BELOW_S:g} s, one run above (to bound the sweep time); '
+        f'{REPEAT_BELOW_S:g} s, one run above (to bound the sweep time), each fade in one '
+        f'single-threaded process ({meta["where"]}; load average {meta["load_1min"]:.1f} '
+        'at the start); '
         '`worst long step`: the slowest long step (the live node has 60 frames x 25 ms = '
         '1.5 s of stepping per 0.5 h long step at its defaults). `steps`: short steps (dynamics) or '
         'L-BFGS iterations (quasi-static); `rest`: long steps that settled (dynamics, by '
@@ -308,42 +300,43 @@ def main(argv=None):
     parser.add_argument('--quick', action='store_true', help='a subset in under a minute')
     parser.add_argument('--repeats', type=int, default=3)
     parser.add_argument('--json', action='store_true')
-    parser.add_argument('--no-write', action='store_true')
+    _common.add_output_arguments(parser, 'msg_docs/tradeoff.md and msg_docs/img/tradeoff.png')
     parser.add_argument('--scenes', default='pillar,flower',
                         help='comma-separated subset of pillar,flower')
     parser.add_argument('--flower-hours', type=float, default=None,
                         help='plant time of the flower fades [h] (default 5, --quick 0.5)')
+    sweep.add_arguments(parser)
     args = parser.parse_args(argv)
     start = time.perf_counter()
+    load = _common.machine_load()
     scenes = tuple(s for s in args.scenes.split(',') if s)
     end = {'pillar': 1.5 if args.quick else None, 'flower': 0.5 if args.quick else None}
     if args.flower_hours is not None:
         end['flower'] = args.flower_hours
-    refs = {}
-    meta_ref = {}
-    for scene in scenes:
-        cfg = base_config(scene)
-        ref = reference.load_or_compute(cfg, end_h=end[scene], verbose=not args.json)
-        refs[scene] = (Simulation(cfg), ref)
+    options = sweep.options(args)
+    options['progress'] = options['progress'] and not args.json
+    rows = [s for s in settings(args.quick) if s.scene in scenes
+            and not (args.quick and s.preset)]
+    with sweep.executor_from(args) as executor:
+        ref_options = dict(options)
+        ref_options.pop('cache_dir')    # references live in bench/.cache
+        ref_list = reference.load_or_compute_many(
+            [base_config(s) for s in scenes], end_h=[end[s] for s in scenes],
+            executor=executor, **ref_options)
+        # A preset equal to a row of the sweep is that row: one task, measured once.
+        fades, stats = sweep.run([setting_task(r, end[r.scene], args.repeats) for r in rows],
+                                 executor=executor, prefix='tradeoff', **options)
+    where = f'{stats.where}, {stats.workers} worker' + ('s' if stats.workers > 1 else '')
+    if stats.cached:
+        where += f'; {stats.cached} of {stats.tasks} fades timed by an earlier run (cache)'
+    refs, meta_ref = {}, {}
+    for scene, ref in zip(scenes, ref_list):
+        refs[scene] = (Simulation(base_config(scene)), ref)
         meta_ref[scene] = {'short_steps': int(np.sum(ref['short_steps'])),
                            'residual_n': [float(r) for r in ref['residual_n']]}
-    warm_up()
     results = []
-    measured = {}
-    for setting in settings(args.quick):
-        if setting.scene not in scenes:
-            continue
-        end_h = end[setting.scene]
-        if args.quick and setting.preset:
-            continue
-        # A preset equal to a row of the sweep is that row: measured once.
-        key = repr(base_config(setting.scene).replace(**setting.overrides))
-        if key in measured:
-            r = dict(measured[key], label=setting.label, knob=setting.knob,
-                     preset=setting.preset)
-        else:
-            r = measure(setting, end_h, args.repeats, refs)
-            measured[key] = r
+    for setting, fade in zip(rows, fades):
+        r = measure(setting, fade, refs)
         results.append(r)
         if not args.json:
             print(f"{r['scene']:6s} {r['label']:28s} {r['wall_s']:8.3f} s  RMS "
@@ -351,15 +344,25 @@ def main(argv=None):
                   f"{r['curl_deg']:6.2f} deg  residual {r['residual_n']:.1e} N  "
                   f"rest {r['converged']}/{r['long_steps']}  pen {r['penetrations_end']}",
                   flush=True)
-    costs = scene_costs(args.quick) if 'flower' in scenes else []
+    if 'flower' in scenes:
+        warm_up()
+        costs = scene_costs(args.quick)
+    else:
+        costs = []
     meta = {'quick': args.quick, 'date': time.strftime('%Y-%m-%d'), 'repeats': args.repeats,
-            'cpu': _cpu_name(), 'reference': meta_ref,
+            'cpu': _common.cpu_name(), 'reference': meta_ref, 'where': where,
+            'load_1min': load['load_1min'],
             'end_h': ' and '.join(f"{end[s] or 5.0:g} h ({s})" for s in scenes),
             'total_s': time.perf_counter() - start}
     if not args.no_write:
-        with open(TABLE_PATH, 'w', encoding='utf-8') as f:
+        table = _common.output_path(TABLE_NAME, quick=args.quick, write=args.write)
+        os.makedirs(os.path.dirname(table), exist_ok=True)
+        with open(table, 'w', encoding='utf-8') as f:
             f.write(markdown(results, costs, meta))
-        plot(results, PLOT_PATH)
+        plot(results, _common.output_path(PLOT_NAME, quick=args.quick, write=args.write))
+        meta['written'] = [os.path.relpath(table, REPO)]
+        if not args.json:
+            print(f'wrote {os.path.relpath(table, REPO)} and its plot', file=sys.stderr)
     if args.json:
         for r in results:
             r.pop('per_step')
@@ -369,17 +372,6 @@ def main(argv=None):
         for c in costs:
             print(f"{c['scene']:14s} {c['nodes']:5d} nodes  {c['wall_s']:7.3f} s")
         print(f"total {meta['total_s']:.0f} s")
-
-
-def _cpu_name():
-    try:
-        with open('/proc/cpuinfo', encoding='utf-8') as f:
-            for line in f:
-                if line.startswith('model name'):
-                    return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return 'unknown CPU'
 
 
 if __name__ == '__main__':

@@ -22,3 +22,52 @@ def test_benchmark_imports_and_prints_its_usage(script, ros_env):
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert 'usage' in result.stdout.lower(), result.stdout
+
+
+def _bench_module(name):
+    import importlib
+    bench = os.path.join(REPO, 'bench')
+    if bench not in sys.path:
+        sys.path.insert(0, bench)
+    return importlib.import_module(name)
+
+
+def test_quick_results_go_to_the_scratch_folder_full_ones_to_msg_docs():
+    common = _bench_module('_common')
+    quick = common.output_path('img/tradeoff.png', quick=True)
+    assert quick == os.path.join(REPO, 'build', 'bench-quick', 'img', 'tradeoff.png')
+    assert common.output_path('tradeoff.md', quick=True, write=True) == \
+        os.path.join(REPO, 'msg_docs', 'tradeoff.md')
+    assert common.output_path('tradeoff.md', quick=False) == \
+        os.path.join(REPO, 'msg_docs', 'tradeoff.md')
+
+
+def test_tradeoff_quick_never_writes_msg_docs_unless_asked(monkeypatch, tmp_path):
+    """bench/tradeoff.py --quick end to end on one cheap setting (the pillar's rest state
+    to 1.5 h, compared with itself as the reference): the table and the plot land in the
+    scratch folder, and in msg_docs only with --write."""
+    common = _bench_module('_common')
+    tradeoff = _bench_module('tradeoff')
+    from asagao_ros import sweep
+    monkeypatch.setattr(common, 'MSG_DOCS', str(tmp_path / 'msg_docs'))
+    monkeypatch.setattr(common, 'SCRATCH', str(tmp_path / 'scratch'))
+    setting = tradeoff.Setting('pillar', 'newton', 'solver', dict(solver='newton'))
+    monkeypatch.setattr(tradeoff, 'settings', lambda quick: [setting])
+
+    def own_fade_as_reference(configs, *, end_h, executor=None, **options):
+        tasks = [tradeoff.setting_task(setting, e, 1) for e in end_h]
+        results, _ = sweep.run(tasks, executor=executor, cache_dir=str(tmp_path / 'cache'),
+                               progress=False)
+        return [tradeoff.reference._as_reference(r) for r in results]
+
+    monkeypatch.setattr(tradeoff.reference, 'load_or_compute_many', own_fade_as_reference)
+    argv = ['--quick', '--scenes', 'pillar', '--repeats', '1', '--workers', '1',
+            '--cache-dir', str(tmp_path / 'cache'), '--no-progress']
+    tradeoff.main(argv)
+    table = (tmp_path / 'scratch' / 'tradeoff.md').read_text()
+    assert '| newton | newton |' in table and '| 0 | 0 |' in table   # RMS and max 0 mm
+    assert (tmp_path / 'scratch' / 'img' / 'tradeoff.png').exists()
+    assert not (tmp_path / 'msg_docs').exists()
+    tradeoff.main(argv + ['--write'])
+    assert (tmp_path / 'msg_docs' / 'tradeoff.md').exists()
+    assert (tmp_path / 'msg_docs' / 'img' / 'tradeoff.png').exists()

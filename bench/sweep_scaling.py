@@ -1,0 +1,158 @@
+"""How a sweep's wall time scales with workers: 1 against 2 (and more), measured, and the
+expected scaling on N cores from the measured task sizes.
+
+    python bench/sweep_scaling.py [--scene pillar] [--grid 4x2] [--end-hours 5]
+                                  [--workers 1,2] [--repeats 3] [--json]
+
+The sweep is an atlas grid (:mod:`asagao_ros.atlas`: gamma_i x gamma_o, the scene's
+rest-state solver), run with the cache off. ``1`` is the plain serial executor (each fade
+in this process, one after the other; its per-fade wall times are the task sizes); ``N >
+1`` a LocalCluster of N single-threaded worker processes on 127.0.0.1, its start-up
+(processes, imports, kernels loaded from Numba's cache) included, as a user waits for it.
+Each mode is timed ``--repeats`` times, modes interleaved so that a change of the
+machine's load hits all alike; the medians and their ratio are reported, with the load
+average before and after (the cores may be shared).
+
+Expected scaling on N cores: the measured task sizes list-scheduled in submission order on
+N workers (each task to the first free worker, as the scheduler does with one thread per
+worker), plus the measured cluster start-up; the speed-up is the serial sum over that.
+"""
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+
+import _common
+
+from asagao_ros import atlas, sweep  # noqa: E402
+
+
+def grid_tasks(scene, grid, end_h):
+    """The atlas tasks of ``scene`` on a ``grid`` (gamma_i count, gamma_o count)."""
+    config = atlas.scene_config(scene)
+    inner = atlas.grid_values(grid[0], 0.3, 0.9)
+    outer = atlas.grid_values(grid[1], 0.0, 0.2)
+    return atlas.atlas_tasks(config, inner, outer, end_h)
+
+
+def serial_sweep(tasks):
+    """The serial executor's sweep, each fade timed: (wall [s], per-task walls [s])."""
+    sizes = []
+    start = time.perf_counter()
+    for task in tasks:
+        t0 = time.perf_counter()
+        result = sweep.run_task(task)
+        if 'error' in result:
+            raise RuntimeError(f'{task.label}: {result["error"]}')
+        sizes.append(time.perf_counter() - t0)
+    return time.perf_counter() - start, sizes
+
+
+def cluster_sweep(tasks, workers):
+    """A LocalCluster sweep of ``workers`` processes, cache off: (wall [s] with start-up,
+    start-up [s])."""
+    with tempfile.TemporaryDirectory() as cache:
+        start = time.perf_counter()
+        with sweep.Executor(workers=workers) as executor:
+            executor.client(warm=[(tasks[0].config.solver, False)])
+            startup = time.perf_counter() - start
+            _, stats = sweep.run(tasks, executor=executor, cache_dir=cache,
+                                 use_cache=False, progress=False)
+        assert stats.computed == len(tasks) and stats.workers == workers
+        return time.perf_counter() - start, startup
+
+
+def list_schedule(sizes, workers):
+    """Makespan [s] of ``sizes`` run in order on ``workers`` workers, each task to the
+    first worker that is free."""
+    free = [0.0] * workers
+    for size in sizes:
+        k = free.index(min(free))
+        free[k] += size
+    return max(free)
+
+
+def expected_scaling(sizes, startup, counts):
+    """{N: (expected wall [s], speed-up over the serial sum)} for the worker counts."""
+    total = sum(sizes)
+    out = {}
+    for n in counts:
+        wall = total if n == 1 else list_schedule(sizes, n) + startup
+        out[n] = (wall, total / wall)
+    return out
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--scene', default='pillar', choices=atlas.SCENES)
+    parser.add_argument('--grid', type=atlas.parse_grid, default=(4, 2), metavar='IxO')
+    parser.add_argument('--end-hours', type=float, default=None,
+                        help='plant time of each fade [h] (default the whole fade)')
+    parser.add_argument('--workers', default='1,2',
+                        help='comma-separated worker counts (1: serial)')
+    parser.add_argument('--repeats', type=int, default=3)
+    parser.add_argument('--json', action='store_true')
+    args = parser.parse_args(argv)
+    counts = [int(v) for v in args.workers.split(',')]
+    tasks = grid_tasks(args.scene, args.grid, args.end_hours)
+    load_before = _common.machine_load()
+    # Kernels compiled (or loaded) before anything is timed, here and so in Numba's cache.
+    sweep.run_task(tasks[0])
+    walls = {n: [] for n in counts}
+    startups, sizes = [], None
+    for _ in range(args.repeats):
+        for n in counts:
+            if n == 1:
+                wall, sizes_now = serial_sweep(tasks)
+                sizes = sizes_now if sizes is None else [
+                    min(a, b) for a, b in zip(sizes, sizes_now)]
+            else:
+                wall, startup = cluster_sweep(tasks, n)
+                startups.append(startup)
+            walls[n].append(wall)
+            if not args.json:
+                print(f'{n} worker{"s" if n > 1 else ""}: {wall:.2f} s', file=sys.stderr,
+                      flush=True)
+    load_after = _common.machine_load()
+    medians = {n: statistics.median(w) for n, w in walls.items()}
+    startup = statistics.median(startups) if startups else 0.0
+    if sizes is None:
+        _, sizes = serial_sweep(tasks)
+    expected = expected_scaling(sizes, startup, sorted({1, 2, 4, 8, 16, len(tasks)}))
+    base = medians.get(1)
+    result = {
+        'scene': args.scene, 'grid': list(args.grid), 'tasks': len(tasks),
+        'end_h': args.end_hours or tasks[0].config.fade_duration_h,
+        'solver': tasks[0].config.solver, 'repeats': args.repeats,
+        'walls_s': {str(n): w for n, w in walls.items()},
+        'median_s': {str(n): m for n, m in medians.items()},
+        'speedup_over_serial': {str(n): base / m for n, m in medians.items()} if base else {},
+        'cluster_startup_s': startup,
+        'task_s': {'min': min(sizes), 'median': statistics.median(sizes), 'max': max(sizes),
+                   'sum': sum(sizes)},
+        'expected': {str(n): {'wall_s': w, 'speedup': s} for n, (w, s) in expected.items()},
+        'load_before': load_before, 'load_after': load_after, 'cpu': _common.cpu_name(),
+    }
+    if args.json:
+        _common.emit_json(result)
+        return
+    print(f"{args.scene}, {len(tasks)} fades ({args.grid[0]}x{args.grid[1]}, "
+          f"{result['end_h']:g} h, {result['solver']}), median of {args.repeats}; load "
+          f"average {load_before['load_1min']:.2f} before, {load_after['load_1min']:.2f} "
+          f"after, {load_before['cores']} cores:")
+    for n in counts:
+        label = 'serial' if n == 1 else f'LocalCluster {n}'
+        ratio = f"  {result['speedup_over_serial'][str(n)]:.2f}x" if base else ''
+        print(f'  {label:16s} {medians[n]:8.2f} s{ratio}')
+    t = result['task_s']
+    print(f"task sizes {t['min']:.2f} / {t['median']:.2f} / {t['max']:.2f} s (min / median "
+          f"/ max), {t['sum']:.1f} s in all; cluster start-up {startup:.2f} s")
+    print('expected on N cores (list scheduling of these tasks + start-up):')
+    for n, (wall, speedup) in expected.items():
+        print(f'  N {n:3d}: {wall:8.2f} s  {speedup:5.2f}x')
+
+
+if __name__ == '__main__':
+    main()
