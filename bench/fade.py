@@ -15,11 +15,10 @@ flower, Table 4 for one pillar) is printed too. No ROS involved.
 """
 import argparse
 import json
-import os
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
+import _common  # noqa: E402,F401  (the benches' set-up: the repository on sys.path)
 
 from asagao_ros.core import SimConfig, Simulation  # noqa: E402
 from asagao_ros.core.audit import (cell_tet_signs, inverted_cells,  # noqa: E402

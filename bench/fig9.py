@@ -10,18 +10,17 @@ inverted-cell counts of its final state and its wall time in the title. No ROS i
 """
 import argparse
 import os
-import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
+import _common
 
+from asagao_ros.atlas import draw_side_view  # noqa: E402  (shared with the atlas)
 from asagao_ros.core import SimConfig, Simulation  # noqa: E402
 
 GAMMAS = (0.3, 0.5, 0.7)
-DEFAULT_OUTPUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'msg_docs',
-                              'img', 'fig9.png')
+DEFAULT_OUTPUT = os.path.join(_common.MSG_DOCS, 'img', 'fig9.png')
 
 
 def fade(gamma_inner, solver):
@@ -33,13 +32,6 @@ def fade(gamma_inner, solver):
     return sim, time.perf_counter() - start
 
 
-def side_view(x, base_nodes):
-    """Positions [n, 3] m -> (radius outward along the pillar's base direction, height) mm."""
-    outward = x[base_nodes, :2].mean(axis=0)
-    outward /= np.linalg.norm(outward)
-    return np.c_[x[:, :2] @ outward, x[:, 2]] * 1e3
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--solver', default='newton',
@@ -49,24 +41,16 @@ def main(argv=None):
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    from matplotlib.collections import PolyCollection
     fig, axes = plt.subplots(1, len(GAMMAS), figsize=(3.2 * len(GAMMAS), 3.6), sharey=True)
     for ax, gamma in zip(axes, GAMMAS):
         sim, wall = fade(gamma, args.solver)
-        triangles = sim.topology.triangles
         base = np.flatnonzero(sim.topology.node_section == 0)
-        for x, face, edge in ((sim.bloom_positions, '#dddddd', '#bbbbbb'),
-                              (sim.positions, '#f2a7c8', '#7a2d55')):
-            view = side_view(x, base)
-            ax.add_collection(PolyCollection(view[triangles], facecolor=face,
-                                             edgecolor=edge, linewidth=0.2))
+        draw_side_view(ax, sim.topology.triangles, base, sim.bloom_positions, sim.positions)
         curl = float(np.max(sim.pillar_curls_deg()))
         ax.set_title(f'gamma_i {gamma}: curl {curl:.0f} deg\n'
                      f'{sim.self_intersections()} crossings, {sim.inverted_cells()} '
                      f'inverted, {wall:.1f} s', fontsize=8)
         ax.set_xlabel('radius [mm]')
-        ax.set_aspect('equal')
-        ax.autoscale_view()
         print(f'gamma_i {gamma}: curl {curl:.1f} deg, {sim.self_intersections()} crossings, '
               f'{sim.inverted_cells()} inverted cells, {wall:.2f} s', flush=True)
     axes[0].set_ylabel('height [mm]')
