@@ -79,8 +79,9 @@ import time
 import numpy as np
 from numba import njit
 
-REPO = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-sys.path.insert(0, REPO)
+import _common  # noqa: E402
+
+REPO = _common.REPO
 
 from asagao_ros.core import contact  # noqa: E402
 from asagao_ros.core.simulation import SimConfig, Simulation  # noqa: E402
@@ -574,14 +575,8 @@ def close(a, b, rel=1e-9):
 
 def cpu_name():
     """The CPU's model name (Linux), else what the platform module knows."""
-    try:
-        with open('/proc/cpuinfo') as f:
-            for line in f:
-                if line.startswith('model name'):
-                    return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    name = _common.cpu_name()
+    return name if name != 'unknown CPU' else (platform.processor() or platform.machine())
 
 
 def main(argv=None):

@@ -21,15 +21,15 @@ the machine is otherwise quiet: the node shares the two cores with this process 
 """
 import argparse
 import json
-import os
 import signal
 import statistics
 import subprocess
 import sys
 import time
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, REPO)
+import _common
+
+REPO = _common.REPO
 
 PRESETS = ('flower', 'live', 'fast', 'accurate', 'paper')
 
@@ -41,7 +41,7 @@ def run_preset(executor, frames, env, preset, timeout_s):
     while time.monotonic() < drain_until:
         executor.spin_once(timeout_sec=0.05)
     frames.clear()
-    path = os.path.join(REPO, 'params', f'{preset}.yaml')
+    path = _common.params_path(preset)
     cmd = [sys.executable, '-m', 'asagao_ros.simulator_node', '--ros-args',
            '--params-file', path]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
@@ -97,15 +97,14 @@ def main(argv=None):
     parser.add_argument('--json', action='store_true')
     args = parser.parse_args(argv)
 
-    os.environ.setdefault('ROS_DOMAIN_ID', '86')
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    domain_id = _common.localhost_ros(86)
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from diagnostic_msgs.msg import DiagnosticArray
 
     context = Context()
-    rclpy.init(context=context, domain_id=int(os.environ['ROS_DOMAIN_ID']))
+    rclpy.init(context=context, domain_id=domain_id)
     node = rclpy.create_node('live_bench', context=context)
     frames = []
 
@@ -116,8 +115,7 @@ def main(argv=None):
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    env = dict(os.environ)
-    env['PYTHONPATH'] = REPO + os.pathsep + env.get('PYTHONPATH', '')
+    env = _common.child_env(domain_id)
     results = []
     try:
         for preset in [p for p in args.presets.split(',') if p]:

@@ -13,16 +13,15 @@ their ratio are reported. ``--json`` prints only
 """
 import argparse
 import json
-import os
 import statistics
 import sys
 import time
 
 # Before rclpy is imported: loopback-only DDS, a project domain unless one was chosen.
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('ROS_DOMAIN_ID', '57')
+import _common  # noqa: E402  (the repository on sys.path)
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+_common.localhost_ros(57)
+
 
 import numpy as np  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402

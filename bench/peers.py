@@ -21,7 +21,6 @@ contiguous data; the step cannot be faster than the slower of the two.
 import argparse
 import contextlib
 import json
-import os
 import statistics
 import sys
 import time
@@ -29,7 +28,7 @@ import time
 import numpy as np
 from numba import njit
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
+import _common  # noqa: E402,F401  (the benches' set-up: the repository on sys.path)
 
 from asagao_ros.core.kernels import integrate, spring_forces  # noqa: E402
 from asagao_ros.core.simulation import SimConfig, Simulation  # noqa: E402

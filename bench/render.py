@@ -28,17 +28,15 @@ import sys
 import tempfile
 import time
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+import _common
+
+REPO = _common.REPO
 TARGET_S = 10.0
 
 
 def _env():
-    env = dict(os.environ)
     # rclpy is imported (serialisation only): no DDS traffic leaves this machine anyway.
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env.setdefault('ROS_DOMAIN_ID', '98')
-    env['PYTHONPATH'] = REPO + os.pathsep + env.get('PYTHONPATH', '')
-    return env
+    return _common.child_env(os.environ.get('ROS_DOMAIN_ID', '98'))
 
 
 def run_once(output, extra, timeout):

@@ -11,12 +11,11 @@ residual. Both are then checked with the one residual measure
 a warm-up that compiles the kernels.
 """
 import argparse
-import os
 import statistics
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
+import _common  # noqa: E402,F401  (the benches' set-up: the repository on sys.path)
 
 from asagao_ros.core import quasistatic  # noqa: E402
 from asagao_ros.core.simulation import SimConfig, Simulation  # noqa: E402

@@ -8,13 +8,11 @@ is a median over ``--repeats`` interleaved rounds of ``--steps`` steps each.
 """
 import argparse
 import json
-import os
-import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
+import _common  # noqa: E402,F401  (the benches' set-up: the repository on sys.path)
 
 from asagao_ros.core import SimConfig, Simulation  # noqa: E402
 from asagao_ros.core.collision import (build_candidate_pairs, contact_forces,  # noqa: E402

@@ -8,11 +8,13 @@ import sys
 import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SCRIPTS = sorted(glob.glob(os.path.join(REPO, 'bench', '*.py')))
+# bench/_common.py is the benches' shared set-up, not a benchmark.
+SCRIPTS = sorted(p for p in glob.glob(os.path.join(REPO, 'bench', '*.py'))
+                 if not os.path.basename(p).startswith('_'))
 
 
 def test_there_are_benchmarks():
-    assert {'tradeoff.py', 'reference.py', 'live.py', 'peers.py'} <= \
+    assert {'tradeoff.py', 'reference.py', 'live.py', 'peers.py', 'sweep_scaling.py'} <= \
         {os.path.basename(p) for p in SCRIPTS}
 
 
