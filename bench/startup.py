@@ -1,6 +1,6 @@
 """Start-up time of asagao_sim: process start to the first Marker on ~/flower.
 
-    python bench/startup.py [--scene flower|pillar] [--repeats N] [--json]
+    python bench/startup.py [--scene flower|pillar] [--repeats N] [--run-all] [--json]
 
 Three starts a round, side by side:
 
@@ -11,6 +11,14 @@ Three starts a round, side by side:
 * *after set-up*: other fresh directories, first warmed the way ``make venv`` warms
   (``python -m asagao_ros.core.warmup --params-file params/flower.yaml``, timed apart),
   then the node's first start: what a user gets on the first ``make run``.
+
+``--run-all`` starts what ``make run`` starts instead of the node alone:
+``python -m asagao_ros.run_all --params-file params/<scene>.yaml`` (recorder, simulator and
+Foxglove bridge, the bridge on ports 18765/18766 so that it cannot meet a running one).
+
+The starts run a snapshot of the package taken when the bench begins (``asagao_ros/``
+and ``params/`` copied to a temporary folder): an edit to the working tree during the bench
+would otherwise change the core's source digest and drop the cache between two starts.
 
 Each start also counts the Numba index files it wrote (kernels it had to compile): the
 after-set-up start must write none. The medians over rounds and the ratios of the medians
@@ -24,6 +32,7 @@ DDS discovery. ROS traffic stays on loopback in its own domain (ROS_DOMAIN_ID, d
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -47,32 +56,51 @@ def _index_files(folder):
     return found
 
 
-def warm_up_s(env):
-    """Seconds of the set-up's warm-up (the Makefile's command) in ``env``'s caches."""
+def warm_up_s(env, root):
+    """Seconds of the set-up's warm-up (the Makefile's command) in ``env``'s caches, for
+    the package in ``root``."""
     cmd = [sys.executable, '-m', 'asagao_ros.core.warmup', '--quiet',
-           '--params-file', os.path.join(REPO, 'params', 'flower.yaml')]
+           '--params-file', os.path.join(root, 'params', 'flower.yaml')]
     begin = time.perf_counter()
-    subprocess.run(cmd, cwd=REPO, env=env, check=True, stdout=subprocess.DEVNULL,
+    subprocess.run(cmd, cwd=root, env=env, check=True, stdout=subprocess.DEVNULL,
                    timeout=TIMEOUT_S)
     return time.perf_counter() - begin
 
 
-def timed_start(executor, received, env, scene):
+def timed_start(executor, received, env, cmd, root):
     """(seconds to the first Marker, Numba index files written by that start)."""
     before = _index_files(env['NUMBA_CACHE_DIR'])
-    elapsed = first_marker_s(executor, received, env, scene)
+    elapsed = first_marker_s(executor, received, env, cmd, root)
     after = _index_files(env['NUMBA_CACHE_DIR'])
     return elapsed, sum(1 for path, mtime in after.items() if before.get(path) != mtime)
 
 
-def first_marker_s(executor, received, env, scene):
+def snapshot(folder):
+    """Copy the package and its params files into ``folder``; returns ``folder``."""
+    ignore = shutil.ignore_patterns('__pycache__', '*.pyc')
+    for name in ('asagao_ros', 'params'):
+        shutil.copytree(os.path.join(REPO, name), os.path.join(folder, name), ignore=ignore)
+    return folder
+
+
+def start_command(scene, run_all, output, root):
+    """The command line of one start: the node alone (paused), or ``make run``'s
+    recording to ``output``."""
+    if run_all:
+        return [sys.executable, '-m', 'asagao_ros.run_all',
+                '--params-file', os.path.join(root, 'params', f'{scene}.yaml'),
+                '--output', output,
+                '--foxglove-port', '18765', '--foxglove-legacy-port', '18766']
+    return [sys.executable, '-m', 'asagao_ros.simulator_node', '--ros-args',
+            '-p', f'scene:={scene}', '-p', 'start_paused:=true']
+
+
+def first_marker_s(executor, received, env, cmd, root):
     """Seconds from process start to the first Marker; the process is then stopped."""
     import signal
     received.clear()
-    cmd = [sys.executable, '-m', 'asagao_ros.simulator_node', '--ros-args',
-           '-p', f'scene:={scene}', '-p', 'start_paused:=true']
     begin = time.perf_counter()
-    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+    proc = subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     try:
         while not received:
@@ -92,11 +120,38 @@ def first_marker_s(executor, received, env, scene):
             proc.communicate()
 
 
+def start_round(executor, received, args, root, times, compiled, warm_ups):
+    """One round: the first, second and after-set-up starts of the package in ``root``,
+    each time and compile count appended to ``times`` / ``compiled``."""
+    with tempfile.TemporaryDirectory(prefix='asagao-startup-') as cache:
+        env = dict(os.environ)
+        env['PYTHONPATH'] = root + os.pathsep + env.get('PYTHONPATH', '')
+        for case in times:
+            # first and second share one pair of caches, after_setup has its own.
+            own = 'setup' if case == 'after_setup' else 'plain'
+            env['NUMBA_CACHE_DIR'] = os.path.join(cache, own, 'numba')
+            env['ASAGAO_CACHE_DIR'] = os.path.join(cache, own, 'asagao')
+            if case == 'after_setup':
+                warm_ups.append(warm_up_s(env, root))
+            cmd = start_command(args.scene, args.run_all,
+                                os.path.join(cache, f'{case}.mcap'), root)
+            elapsed, count = timed_start(executor, received, env, cmd, root)
+            times[case].append(elapsed)
+            compiled[case].append(count)
+    print(f'round {len(warm_ups)}: first start {times["first"][-1]:.2f} s '
+          f'({compiled["first"][-1]} kernels compiled), second start '
+          f'{times["second"][-1]:.2f} s ({compiled["second"][-1]}), after set-up (warm-up '
+          f'{warm_ups[-1]:.1f} s) {times["after_setup"][-1]:.2f} s '
+          f'({compiled["after_setup"][-1]} compiled)', file=sys.stderr, flush=True)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--scene', default='flower', choices=('flower', 'pillar'))
     parser.add_argument('--repeats', type=int, default=3,
                         help='rounds of (first, second, after set-up) starts (default 3)')
+    parser.add_argument('--run-all', action='store_true',
+                        help="time make run's processes (run_all) instead of the node alone")
     parser.add_argument('--json', metavar='PATH', nargs='?', const='-',
                         help='also write the results as JSON (to stdout with no PATH)')
     args = parser.parse_args(argv)
@@ -124,25 +179,10 @@ def main(argv=None):
     compiled = {case: [] for case in cases}
     warm_ups = []
     try:
-        for round_index in range(args.repeats):
-            with tempfile.TemporaryDirectory(prefix='asagao-startup-') as cache:
-                env = dict(os.environ)
-                env['PYTHONPATH'] = REPO + os.pathsep + env.get('PYTHONPATH', '')
-                for case in cases:
-                    # first and second share one pair of caches, after_setup has its own.
-                    own = 'setup' if case == 'after_setup' else 'plain'
-                    env['NUMBA_CACHE_DIR'] = os.path.join(cache, own, 'numba')
-                    env['ASAGAO_CACHE_DIR'] = os.path.join(cache, own, 'asagao')
-                    if case == 'after_setup':
-                        warm_ups.append(warm_up_s(env))
-                    elapsed, count = timed_start(executor, received, env, args.scene)
-                    times[case].append(elapsed)
-                    compiled[case].append(count)
-            print(f'round {round_index + 1}: first start {times["first"][-1]:.2f} s '
-                  f'({compiled["first"][-1]} kernels compiled), second start '
-                  f'{times["second"][-1]:.2f} s, after set-up (warm-up '
-                  f'{warm_ups[-1]:.1f} s) {times["after_setup"][-1]:.2f} s '
-                  f'({compiled["after_setup"][-1]} compiled)', file=sys.stderr, flush=True)
+        with tempfile.TemporaryDirectory(prefix='asagao-startup-src-') as source:
+            root = snapshot(source)
+            for _ in range(args.repeats):
+                start_round(executor, received, args, root, times, compiled, warm_ups)
     finally:
         executor.shutdown()
         node.destroy_node()
@@ -151,6 +191,7 @@ def main(argv=None):
     median = {case: statistics.median(times[case]) for case in cases}
     result = {
         'scene': args.scene,
+        'started': 'run_all (make run)' if args.run_all else 'asagao_sim, paused',
         'repeats': args.repeats,
         **{f'{case}_start_s': {'median': median[case], 'all': times[case]}
            for case in cases},
@@ -162,7 +203,8 @@ def main(argv=None):
         'python': sys.version.split()[0],
         'cpu_count': os.cpu_count(),
     }
-    print(f'asagao_sim start-up ({args.scene}, median of {args.repeats}): first start '
+    what = 'make run (run_all)' if args.run_all else 'asagao_sim'
+    print(f'{what} start-up ({args.scene}, median of {args.repeats}): first start '
           f'(empty caches) {median["first"]:.2f} s, second start {median["second"]:.2f} s, '
           f'first start after set-up {median["after_setup"]:.2f} s '
           f'(warm-up {result["warm_up_s"]["median"]:.1f} s, '
