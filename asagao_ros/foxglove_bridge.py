@@ -624,6 +624,8 @@ class LegacyServer(FoxgloveServerListener):
         self._channel_of = {}
         self._service_of = {}
         self._in_flight = {}
+        # The ROS thread counts a message in, the loop's thread out.
+        self._in_flight_lock = threading.Lock()
         self._started = threading.Event()
         self._error = None
         self._loop = asyncio.new_event_loop()
@@ -698,15 +700,17 @@ class LegacyServer(FoxgloveServerListener):
         """Send one CDR message of ``topic`` to the subscribed clients (dropped while
         _LEGACY_MAX_IN_FLIGHT earlier ones of that topic are still being sent)."""
         channel = self._channel_of.get(topic)
-        if channel is None or self._in_flight.get(topic, 0) >= _LEGACY_MAX_IN_FLIGHT:
-            return
-        self._in_flight[topic] = self._in_flight.get(topic, 0) + 1
+        with self._in_flight_lock:
+            if channel is None or self._in_flight.get(topic, 0) >= _LEGACY_MAX_IN_FLIGHT:
+                return
+            self._in_flight[topic] = self._in_flight.get(topic, 0) + 1
         future = asyncio.run_coroutine_threadsafe(
             self._server.send_message(channel, log_time_ns, bytes(data)), self._loop)
         future.add_done_callback(lambda _: self._sent(topic))
 
     def _sent(self, topic):
-        self._in_flight[topic] -= 1
+        with self._in_flight_lock:
+            self._in_flight[topic] -= 1
 
     def publish_parameters(self, values):
         """Send ``[(name, value, hint)]`` to the clients subscribed to those parameters."""

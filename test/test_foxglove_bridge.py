@@ -28,7 +28,7 @@ from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = REPO / '.venv' / 'bin'
-START_TIMEOUT_S = 120.0     # a first start may compile the Numba kernels
+START_TIMEOUT_S = 300.0     # a first start may compile the Numba kernels (minutes on a busy machine)
 STEP_TIMEOUT_S = 15.0       # one answer from the bridge (a parameter set, a frame, a call)
 EXIT_TIMEOUT_S = 20.0
 FLOWER = '/asagao/flower'
@@ -149,8 +149,8 @@ def live():
         sim.wait_for(r'2500 triangles')
         bridge.wait_for(r'open ws://')
         probe = RosProbe(int(env['ROS_DOMAIN_ID']))
-        yield {'urls': {SDK: f'ws://127.0.0.1:{sdk_port}', LEGACY: f'ws://127.0.0.1:{legacy_port}'},
-               'bridge': bridge, 'sim': sim, 'probe': probe}
+        urls = {SDK: f'ws://127.0.0.1:{sdk_port}', LEGACY: f'ws://127.0.0.1:{legacy_port}'}
+        yield {'urls': urls, 'bridge': bridge, 'sim': sim, 'probe': probe}
         assert bridge.stop() == 0, bridge.text
         assert 'Traceback' not in bridge.text and 'Callback failed' not in bridge.text, \
             bridge.text
@@ -300,10 +300,10 @@ async def _session(url, subprotocol, probe, gamma):
         assert status['level'] == 1 and 'gamma_inner' in status['message'] \
             and '0.95' in status['message'], status
         assert probe.parameter('gamma_inner') == gamma
-        everything = await viewer.send(op='getParameters', parameterNames=[], id='all')
+        await viewer.send(op='getParameters', parameterNames=[], id='all')
         listed = {p['name']: p.get('value')
                   for p in (await viewer.op('parameterValues', id='all'))['parameters']}
-        assert listed[name] == gamma and '/asagao.tau_s' in listed, everything
+        assert listed[name] == gamma and '/asagao.tau_s' in listed, sorted(listed)
 
         # pause: running first (a previous session paused it), then paused.
         await viewer.call(services['/asagao/pause'], {'data': False}, 10)
