@@ -10,7 +10,7 @@ two subprotocols and no one library here serves both:
 * ``--port`` (default 8765, Foxglove's default): ``foxglove.sdk.v1``, the current Foxglove
   app, served by the ``foxglove-sdk`` package. Its server is in Rust and answers any other
   subprotocol with HTTP 400 during the handshake, which Python cannot hook.
-* ``--legacy-port`` (default 8766; 0 = off): ``foxglove.websocket.v1``, Lichtblick and
+* ``--legacy-port`` (default 8766; -1 = none): ``foxglove.websocket.v1``, Lichtblick and
   Foxglove Studio 1.x, served by the ``foxglove-websocket`` package (asyncio).
 
 One port negotiating both would need a relay in front of the two servers, copying every
