@@ -1,17 +1,19 @@
 """How a sweep's wall time scales with workers: 1 against 2 (and more), measured, and the
 expected scaling on N cores from the measured task sizes.
 
-    python bench/sweep_scaling.py [--scene pillar] [--grid 4x2] [--end-hours 5]
+    python bench/sweep_scaling.py [--scene pillar] [--grid 6x4] [--end-hours 5]
                                   [--workers 1,2] [--repeats 3] [--json]
 
-The sweep is an atlas grid (:mod:`asagao_ros.atlas`: gamma_i x gamma_o, the scene's
-rest-state solver), run with the cache off. ``1`` is the plain serial executor (each fade
+The sweep is an atlas grid (:mod:`asagao_ros.atlas`: gamma_i x gamma_o over its ranges,
+the scene's rest-state solver; by default the pillar's whole atlas), run with the cache
+off. ``1`` is the plain serial executor (each fade
 in this process, one after the other; its per-fade wall times are the task sizes); ``N >
 1`` a LocalCluster of N single-threaded worker processes on 127.0.0.1, its start-up
 (processes, imports, kernels loaded from Numba's cache) included, as a user waits for it.
 Each mode is timed ``--repeats`` times, modes interleaved so that a change of the
 machine's load hits all alike; the medians and their ratio are reported, with the load
-average before and after (the cores may be shared).
+average before and after (the cores may be shared). For a cluster also the span without
+its start-up, the speed-up a longer sweep approaches.
 
 Expected scaling on N cores: the measured task sizes list-scheduled in submission order on
 N workers (each task to the first free worker, as the scheduler does with one thread per
@@ -32,8 +34,8 @@ from asagao_ros import atlas, sweep  # noqa: E402
 def grid_tasks(scene, grid, end_h):
     """The atlas tasks of ``scene`` on a ``grid`` (gamma_i count, gamma_o count)."""
     config = atlas.scene_config(scene)
-    inner = atlas.grid_values(grid[0], 0.3, 0.9)
-    outer = atlas.grid_values(grid[1], 0.0, 0.2)
+    inner = atlas.grid_values(grid[0], *atlas.GAMMA_INNER_RANGE)
+    outer = atlas.grid_values(grid[1], *atlas.GAMMA_OUTER_RANGE)
     return atlas.atlas_tasks(config, inner, outer, end_h)
 
 
@@ -87,7 +89,8 @@ def expected_scaling(sizes, startup, counts):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--scene', default='pillar', choices=atlas.SCENES)
-    parser.add_argument('--grid', type=atlas.parse_grid, default=(4, 2), metavar='IxO')
+    parser.add_argument('--grid', type=atlas.parse_grid, default=atlas.DEFAULT_GRID,
+                        metavar='IxO')
     parser.add_argument('--end-hours', type=float, default=None,
                         help='plant time of each fade [h] (default the whole fade)')
     parser.add_argument('--workers', default='1,2',
@@ -101,6 +104,7 @@ def main(argv=None):
     # Kernels compiled (or loaded) before anything is timed, here and so in Numba's cache.
     sweep.run_task(tasks[0])
     walls = {n: [] for n in counts}
+    spans = {n: [] for n in counts}
     startups, sizes = [], None
     for _ in range(args.repeats):
         for n in counts:
@@ -112,11 +116,13 @@ def main(argv=None):
                 wall, startup = cluster_sweep(tasks, n)
                 startups.append(startup)
             walls[n].append(wall)
+            spans[n].append(wall - (startup if n > 1 else 0.0))
             if not args.json:
                 print(f'{n} worker{"s" if n > 1 else ""}: {wall:.2f} s', file=sys.stderr,
                       flush=True)
     load_after = _common.machine_load()
     medians = {n: statistics.median(w) for n, w in walls.items()}
+    span_medians = {n: statistics.median(w) for n, w in spans.items()}
     startup = statistics.median(startups) if startups else 0.0
     if sizes is None:
         _, sizes = serial_sweep(tasks)
@@ -129,6 +135,9 @@ def main(argv=None):
         'walls_s': {str(n): w for n, w in walls.items()},
         'median_s': {str(n): m for n, m in medians.items()},
         'speedup_over_serial': {str(n): base / m for n, m in medians.items()} if base else {},
+        'span_median_s': {str(n): m for n, m in span_medians.items()},
+        'span_speedup_over_serial': {str(n): base / m for n, m in span_medians.items()}
+        if base else {},
         'cluster_startup_s': startup,
         'task_s': {'min': min(sizes), 'median': statistics.median(sizes), 'max': max(sizes),
                    'sum': sum(sizes)},
@@ -145,7 +154,9 @@ def main(argv=None):
     for n in counts:
         label = 'serial' if n == 1 else f'LocalCluster {n}'
         ratio = f"  {result['speedup_over_serial'][str(n)]:.2f}x" if base else ''
-        print(f'  {label:16s} {medians[n]:8.2f} s{ratio}')
+        span = (f"   without start-up {span_medians[n]:8.2f} s  "
+                f"{result['span_speedup_over_serial'][str(n)]:.2f}x") if base and n > 1 else ''
+        print(f'  {label:16s} {medians[n]:8.2f} s{ratio}{span}')
     t = result['task_s']
     print(f"task sizes {t['min']:.2f} / {t['median']:.2f} / {t['max']:.2f} s (min / median "
           f"/ max), {t['sum']:.1f} s in all; cluster start-up {startup:.2f} s")
