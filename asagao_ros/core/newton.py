@@ -11,11 +11,12 @@ over the free nodes' positions. This module finds it by Newton's method:
 
 - Hessian: the exact one (springs, contact pairs and cell tets, the barriers' curvature
   by central differences of their exact gradients). Where it is not positive definite,
-  first the barrier blocks are projected to PSD (their b' times distance-Hessian part
-  is what goes negative: -300 N/m measured on a folding cell, against -0.1 N/m from the
-  springs), then the matrix is shifted by mu I [N/m] (mu grows 10x until the factor
-  exists); mu also grows where the line search had to cut a step (a soft bending mode
-  thrown up an energy wall). Projecting each spring too (the usual recipe) was
+  it is first shifted by mu I [N/m] up to ``MU_SOFT_MAX`` (near rest it is indefinite by
+  only a few 0.01 N/m); then the barrier blocks are projected to PSD (their b' times
+  distance-Hessian part is what goes far negative: -300 N/m measured on a folding cell,
+  against -0.1 N/m from the springs) and the shift grows 10x until the factor exists;
+  mu also grows where the line search had to cut a step (a soft bending mode thrown up
+  an energy wall). Projecting each spring too (the usual recipe) was
   measured here to drop the curvature that makes Newton quadratic: 0.8 convergence rate
   per iteration on the curling pillar against a few iterations to 1e-10 N unprojected.
 - Linear solve: the free nodes are numbered by reverse Cuthill-McKee, which puts every
@@ -54,6 +55,11 @@ ARMIJO_C = 1e-4
 # length, lowered 10x after a full step, 0 below its floor.
 MU_FLOOR = 1e-2
 MU_CEILING = 1e6
+# The largest shift [N/m] tried on the exact Hessian before the barrier blocks are
+# projected: a third of the membrane springs' 3 N/m, so the soft modes keep their
+# curvature. Measured on the flower's first long step: 59 iterations, against 166 when
+# an indefinite exact matrix went straight to projection (linear convergence there).
+MU_SOFT_MAX = 1.0
 # A system this small (DOFs) widens its band to hold every contact; a larger one with
 # contacts outside the band is factored as a sparse matrix instead.
 BAND_WIDEN_MAX_DOF = 600
@@ -600,9 +606,10 @@ class _Energy:
                       smallest)
 
     def newton_direction(self, terms, mu, rhs):
-        """Solve (H + mu I) p = rhs [DOF, band order] for the smallest shift mu' >= mu
-        [N/m] (10x steps from MU_FLOOR) that makes the matrix positive definite, with
-        the barrier blocks projected to PSD once the exact matrix is found indefinite.
+        """Solve (H + mu I) p = rhs [DOF, band order] with H as exact as the factor
+        allows: the exact Hessian with the smallest shift mu' >= mu (10x steps from
+        MU_FLOOR) up to MU_SOFT_MAX; failing that, the barrier blocks projected to PSD
+        with the shift growing from mu again, up to MU_CEILING.
         Returns (p, mu', factorizations)."""
         problem = self.p
         n = problem.dof_count
@@ -612,18 +619,19 @@ class _Energy:
         term_blocks = terms.term_blocks
         factorizations = 0
         matrix = None
+        shift = mu
         while True:
             factorizations += 1
             if band:
                 ab = np.empty((width + 1, n))
                 _assemble(ab, problem.node_rank, self.si, self.sj, self.blocks,
                           terms.term_nodes, term_blocks, terms.term_count, terms.floor_diag,
-                          mu)
+                          shift)
                 try:
                     factor = scipy.linalg.cholesky_banded(ab, lower=True, check_finite=False)
                     return (scipy.linalg.cho_solve_banded((factor, True), rhs,
                                                           check_finite=False),
-                            mu, factorizations)
+                            shift, factorizations)
                 except np.linalg.LinAlgError:
                     pass
             else:
@@ -631,19 +639,23 @@ class _Energy:
                     matrix = _csc(n, *_triplets(problem.node_rank, self.si, self.sj,
                                                 self.blocks, terms.term_nodes, term_blocks,
                                                 terms.term_count, terms.floor_diag))
-                p = _sparse_spd_solve(n, *matrix, mu, rhs)
+                p = _sparse_spd_solve(n, *matrix, shift, rhs)
                 if p is not None:
-                    return p, mu, factorizations
-            # Indefinite: first drop the barriers' negative curvature (b' times the
-            # distance or volume Hessian: -300 N/m measured on a folding cell, where the
-            # springs' own was -0.1 N/m), then shift.
-            if term_blocks is terms.term_blocks and terms.term_count:
+                    return p, shift, factorizations
+            shift = max(MU_FLOOR, 10.0 * shift)
+            exact = term_blocks is terms.term_blocks
+            if exact and terms.term_count and shift > MU_SOFT_MAX:
+                # Near rest the exact matrix is often indefinite by a few 0.01 N/m
+                # (a compressed spring's buckling mode against the membrane's softest
+                # ones), which a small shift cures while keeping Newton quadratic.
+                # Beyond that, drop the barriers' negative curvature (b' times the
+                # distance or volume Hessian: -300 N/m measured on a folding cell) and
+                # start the shift again from where it was.
                 term_blocks = term_blocks.copy()
                 _project_terms(term_blocks, terms.term_count)
                 matrix = None
-                continue
-            mu = min(MU_CEILING, max(MU_FLOOR, 10.0 * mu))
-            if mu >= MU_CEILING:
+                shift = mu
+            elif shift >= MU_CEILING:
                 # A numerical failure of the state, reported as the node and the
                 # renderer report a non-finite one.
                 raise FloatingPointError('the rest-state Hessian stayed indefinite up to '
