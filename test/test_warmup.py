@@ -6,6 +6,8 @@ compiled at that start).
 """
 from pathlib import Path
 
+import yaml
+
 from asagao_ros.core import SimConfig, newton, warmup
 from asagao_ros.core.simulation import Simulation
 
@@ -13,9 +15,20 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_params_files_become_the_configs_the_node_would_run():
-    assert warmup.config_from_params_file(REPO / 'params' / 'flower.yaml') == [SimConfig()]
-    fast, = warmup.config_from_params_file(REPO / 'params' / 'fast.yaml')
-    assert fast.tau_s == 5e-4
+    fields = set(SimConfig.__dataclass_fields__)
+    for path in sorted((REPO / 'params').glob('*.yaml')):
+        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
+        shared = doc.get('/**', {}).get('ros__parameters', {})
+        # One config per node section (a garden's flowers), else one for '/**'.
+        own = [body['ros__parameters'] for node, body in doc.items() if node != '/**']
+        configs = warmup.config_from_params_file(path)
+        assert len(configs) == max(1, len(own)), path.name
+        for cfg, values in zip(configs, own or [{}]):
+            expected = {**shared, **values}
+            for name in fields & set(expected):
+                assert getattr(cfg, name) == expected[name], (path.name, name)
+            for name in fields - set(expected):
+                assert getattr(cfg, name) == getattr(SimConfig(), name), (path.name, name)
     garden = warmup.config_from_params_file(REPO / 'params' / 'garden.yaml')
     assert [(c.scene, c.gamma_inner, c.gamma_outer) for c in garden] == [
         ('flower', 0.7, 0.05), ('flower', 0.5, 0.05), ('flower', 0.3, 0.05)]
