@@ -12,7 +12,8 @@ in this process, one after the other; its per-fade wall times are the task sizes
 (processes, imports, kernels loaded from Numba's cache) included, as a user waits for it.
 Each mode is timed ``--repeats`` times, modes interleaved so that a change of the
 machine's load hits all alike; the medians and their ratio are reported, with the load
-average before and after (the cores may be shared). For a cluster also the span without
+average before and after (the cores may be shared) and a control: the same pure-Python
+spin in 1 and in N processes at once, what the machine gives N processes right now. For a cluster also the span without
 its start-up, the speed-up a longer sweep approaches.
 
 Expected scaling on N cores: the measured task sizes list-scheduled in submission order on
@@ -66,6 +67,31 @@ def cluster_sweep(tasks, workers):
         return time.perf_counter() - start, startup
 
 
+def _spin(count):
+    start = time.perf_counter()
+    total = 0
+    for i in range(count):
+        total += i * i
+    return time.perf_counter() - start
+
+
+def machine_parallelism(processes, count=5_000_000):
+    """How many cores the machine gives ``processes`` CPU-bound processes now: one spin
+    of ``count`` steps after another in one process against ``processes`` spins in as many
+    processes at once (1.0: no parallelism at all, ``processes``: all of it)."""
+    import multiprocessing
+    with multiprocessing.get_context('spawn').Pool(processes) as pool:
+        pool.map(_spin, [1000] * processes)        # the processes are up before timing
+        start = time.perf_counter()
+        for _ in range(processes):
+            _spin(count)
+        serial = time.perf_counter() - start
+        start = time.perf_counter()
+        pool.map(_spin, [count] * processes, chunksize=1)
+        parallel = time.perf_counter() - start
+    return serial / parallel
+
+
 def list_schedule(sizes, workers):
     """Makespan [s] of ``sizes`` run in order on ``workers`` workers, each task to the
     first worker that is free."""
@@ -101,6 +127,8 @@ def main(argv=None):
     counts = [int(v) for v in args.workers.split(',')]
     tasks = grid_tasks(args.scene, args.grid, args.end_hours)
     load_before = _common.machine_load()
+    most = max(counts)
+    control = [machine_parallelism(most)] if most > 1 else []
     # Kernels compiled (or loaded) before anything is timed, here and so in Numba's cache.
     sweep.run_task(tasks[0])
     walls = {n: [] for n in counts}
@@ -121,6 +149,8 @@ def main(argv=None):
                 print(f'{n} worker{"s" if n > 1 else ""}: {wall:.2f} s', file=sys.stderr,
                       flush=True)
     load_after = _common.machine_load()
+    if most > 1:
+        control.append(machine_parallelism(most))
     medians = {n: statistics.median(w) for n, w in walls.items()}
     span_medians = {n: statistics.median(w) for n, w in spans.items()}
     startup = statistics.median(startups) if startups else 0.0
@@ -143,6 +173,8 @@ def main(argv=None):
                    'sum': sum(sizes)},
         'expected': {str(n): {'wall_s': w, 'speedup': s} for n, (w, s) in expected.items()},
         'load_before': load_before, 'load_after': load_after, 'cpu': _common.cpu_name(),
+        'machine_parallelism': {'processes': most, 'before': control[0] if control else None,
+                                'after': control[-1] if control else None},
     }
     if args.json:
         _common.emit_json(result)
@@ -151,6 +183,9 @@ def main(argv=None):
           f"{result['end_h']:g} h, {result['solver']}), median of {args.repeats}; load "
           f"average {load_before['load_1min']:.2f} before, {load_after['load_1min']:.2f} "
           f"after, {load_before['cores']} cores:")
+    if control:
+        print(f'  control: {most} spinning processes ran {control[0]:.2f}x / {control[-1]:.2f}x '
+              'as fast as one (before / after)')
     for n in counts:
         label = 'serial' if n == 1 else f'LocalCluster {n}'
         ratio = f"  {result['speedup_over_serial'][str(n)]:.2f}x" if base else ''
