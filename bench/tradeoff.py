@@ -124,7 +124,9 @@ def preset_setting(name):
 
 
 def base_config(scene):
-    return SimConfig(scene=scene)
+    # The sweep measures the paper's dynamics and its knobs: named, not the SimConfig
+    # default (which becomes the Newton rest state).
+    return SimConfig(scene=scene, solver='dynamics')
 
 
 def setting_task(setting, end_h, repeats):
@@ -171,7 +173,7 @@ def scene_costs(quick):
     from asagao_ros.core.garden import Garden
     rows = []
     for sections in ((10, 20) if quick else (10, 20, 40)):
-        sim = Simulation(SimConfig(scene='flower', sections=sections))
+        sim = Simulation(base_config('flower').replace(sections=sections))
         start = time.perf_counter()
         rep = sim.long_step()
         rows.append({'scene': f'flower D {sections}', 'nodes': sim.topology.node_count,
@@ -179,7 +181,7 @@ def scene_costs(quick):
                      'wall_s': time.perf_counter() - start, 'short_steps': rep.short_steps})
     for count in ((1, 2) if quick else (1, 2, 4)):
         positions = [(0.1 * k, 0.0, 0.0) for k in range(count)]
-        garden = Garden(SimConfig(scene='flower'), positions)
+        garden = Garden(base_config('flower'), positions)
         start = time.perf_counter()
         garden.long_step()
         rows.append({'scene': f'garden of {count}', 'nodes': garden.node_count,
@@ -192,11 +194,11 @@ def scene_costs(quick):
 def warm_up():
     """Compile every kernel before anything is timed."""
     for scene in ('pillar',):
-        sim = Simulation(SimConfig(scene=scene))
+        sim = Simulation(base_config(scene))
         sim.long_step(max_short_steps=50)
         quasistatic.long_step(sim, residual_n=1e-3, max_iterations=20)
-        sim = Simulation(SimConfig(scene=scene, collision_scope='tips_first',
-                                   axis_window=True))
+        sim = Simulation(base_config(scene).replace(collision_scope='tips_first',
+                                                    axis_window=True))
         sim.long_step(max_short_steps=50)
         quasistatic.long_step(sim, residual_n=1e-3, max_iterations=20)
 
