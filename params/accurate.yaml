@@ -1,7 +1,5 @@
-# PRESET accurate: the paper's dynamics with a ten times tighter stopping rule.
-# Measured (bench/tradeoff.py, whole flower, 5 h): 442 s, 2.1 mm RMS / 7.8 mm max from the
-# reference (the defaults: 10.7 s, 6.7 mm); only 1 of 10 long steps settles within
-# 40,000 short steps, and 8 nodes end inside the petal (chattering contacts).
+# PRESET accurate: the rest state (Newton, as the default) to a 100 times tighter force
+# residual, 1e-8 N: the reference quality, for asagao_render and bench/reference.py.
 /**:
   ros__parameters:
     # Scene and resolution (read-only: set here, before the node starts)
@@ -37,16 +35,15 @@
     gravity_mps2: 9.8
     alpha: 20.0
     tau_s: 0.0004
-    delta_x_m: 1.0e-07
+    delta_x_m: 1.0e-06
     long_step_h: 0.5
-    max_short_steps: 40000
+    max_short_steps: 2000
     # Node: frame, publishing and the time mapping (5 h of plant time in 60 s)
     frame_id: 'asagao'
     publish_rate_hz: 10.0
     plant_hours_per_second: 0.08333333333333333
     end_time_h: 5.0
-    max_short_steps_per_frame: 25
+    max_short_steps_per_frame: 1
     # Speed knobs of this preset
-    solver: 'dynamics'
-    collision_scope: 'all'
-    fix_lower_half: true
+    solver: 'newton'
+    residual_tolerance_n: 1.0e-08

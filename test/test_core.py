@@ -60,7 +60,7 @@ def test_every_spring_has_a_kind_part_and_layer_and_no_spring_is_repeated():
 
 
 def test_stiffness_comes_from_table_2():
-    sim = Simulation(SimConfig(scene='flower'))
+    sim = Simulation(SimConfig(solver='dynamics', scene='flower'))
     t = sim.topology
     pillar_along = (t.spring_part == topo.PILLAR) & (t.spring_kind == topo.ALONG)
     assert np.all(sim.spring_k[pillar_along] == 500.0)
@@ -111,12 +111,12 @@ def test_integrator_follows_the_damped_spring_analytically():
 
 def test_unstable_short_step_is_refused_with_the_largest_stable_one():
     with pytest.raises(ValueError, match=r'largest stable short step is [0-9.e-]+ s'):
-        Simulation(SimConfig(scene='pillar', tau_s=1e-3))
+        Simulation(SimConfig(solver='dynamics', scene='pillar', tau_s=1e-3))
 
 
 def test_tau_just_below_the_bound_runs_finite():
-    bound = Simulation(SimConfig(scene='pillar')).tau_max_s
-    sim = Simulation(SimConfig(scene='pillar', tau_s=0.98 * bound, max_short_steps=3000))
+    bound = Simulation(SimConfig(solver='dynamics', scene='pillar')).tau_max_s
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar', tau_s=0.98 * bound, max_short_steps=3000))
     sim.long_step()
     assert np.all(np.isfinite(sim.positions))
 
@@ -133,7 +133,7 @@ def test_schedule_is_the_papers_curve_while_gamma_is_constant():
 
 
 def test_gamma_change_mid_run_moves_no_rest_length_discontinuously():
-    sim = Simulation(SimConfig(scene='pillar', max_short_steps=2000))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar', max_short_steps=2000))
     sim.long_step()
     before = sim.spring_rest.copy()
     sim.set_gammas(gamma_inner=0.2)
@@ -142,13 +142,13 @@ def test_gamma_change_mid_run_moves_no_rest_length_discontinuously():
     sim.long_step(hours=1e-4)
     assert np.max(np.abs(sim.spring_rest - before)) < 1e-6  # m, a rate, not a jump
     # and the new limit is approached afterwards
-    later = Simulation(SimConfig(scene='pillar'))
+    later = Simulation(SimConfig(solver='dynamics', scene='pillar'))
     later.schedule.set_gammas(0.5, gamma_inner=0.2)
     assert later.schedule.factors(1e6)[0] == pytest.approx(0.8)
 
 
 def test_gamma_set_that_breaks_the_bound_is_refused_and_changes_nothing():
-    relaxed = SimConfig(scene='pillar', gamma_inner=0.0, gamma_outer=0.0)
+    relaxed = SimConfig(solver='dynamics', scene='pillar', gamma_inner=0.0, gamma_outer=0.0)
     softest = Simulation(relaxed)  # without contraction the network is softest
     bound = min(softest.tau_max_s, softest.pillar_bloom_tau_max)
     sim = Simulation(relaxed.replace(tau_s=0.995 * bound))
@@ -159,7 +159,7 @@ def test_gamma_set_that_breaks_the_bound_is_refused_and_changes_nothing():
 
 
 def test_gamma_zero_changes_nothing():
-    sim = Simulation(SimConfig(scene='pillar', gamma_inner=0.0, gamma_outer=0.0))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar', gamma_inner=0.0, gamma_outer=0.0))
     start = sim.positions.copy()
     report = sim.long_step()
     assert report.settled
@@ -168,7 +168,7 @@ def test_gamma_zero_changes_nothing():
 
 # ----- relaxation ---------------------------------------------------------------------
 def test_energy_falls_during_relaxation_at_constant_rest_lengths():
-    sim = Simulation(SimConfig(scene='flower', collision_scope='none'))
+    sim = Simulation(SimConfig(solver='dynamics', scene='flower', collision_scope='none'))
     sim.plant_time_h = 0.5
     sim._update_rest_lengths()
     energies = [sim.energy()]
@@ -180,13 +180,13 @@ def test_energy_falls_during_relaxation_at_constant_rest_lengths():
 
 
 def test_short_step_cap_is_reported_when_hit():
-    sim = Simulation(SimConfig(scene='pillar', max_short_steps=5))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar', max_short_steps=5))
     report = sim.long_step()
     assert report.hit_cap and not report.settled and report.short_steps == 5
 
 
 def test_fixed_lower_half_is_never_moved():
-    sim = Simulation(SimConfig(scene='pillar', fix_lower_half=True, max_short_steps=3000))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar', fix_lower_half=True, max_short_steps=3000))
     lower = sim.topology.node_section <= sim.topology.sections // 2
     start = sim.positions[lower].copy()
     sim.long_step()
@@ -197,7 +197,7 @@ def test_fixed_lower_half_is_never_moved():
 def test_same_inputs_give_bit_identical_output():
     runs = []
     for _ in range(2):
-        sim = Simulation(SimConfig(scene='flower', max_short_steps=1500))
+        sim = Simulation(SimConfig(solver='dynamics', scene='flower', max_short_steps=1500))
         sim.long_step()
         sim.long_step()
         runs.append(sim.positions.copy())
@@ -230,7 +230,9 @@ def test_flower_shrinks_and_its_rim_curls_first_at_the_pillar_tips():
     radius0 = sim.tip_metrics()['flower_radius_m']
     sim.long_step()
     moved = np.linalg.norm(sim.positions - sim.bloom_positions, axis=1)
-    assert moved[pillar_tips].mean() > 1.5 * moved[membrane_tips].mean()
+    # The pillar tips lead and pull the membrane rim along: 1.42x at the rest state of
+    # the first long step (the dynamics, stopping earlier, show a larger lead).
+    assert moved[pillar_tips].mean() > 1.25 * moved[membrane_tips].mean()
     assert moved[pillar_tips].mean() > moved[t.node_section == t.sections // 2].mean()
     assert sim.tip_metrics()['tip_curl_deg'] > 0
     assert sim.tip_metrics()['flower_radius_m'] < radius0
@@ -239,7 +241,7 @@ def test_flower_shrinks_and_its_rim_curls_first_at_the_pillar_tips():
 def test_no_node_crosses_a_face_in_a_full_pillar_fade():
     """Every short step of the whole 5 h fade is audited against every face (no candidate
     lists): a rolled tip rests on the petal instead of passing through it (Fig. 9)."""
-    sim = Simulation(SimConfig(scene='pillar', audit_crossings=True, max_short_steps=20000))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar', audit_crossings=True, max_short_steps=20000))
     crossings = 0
     while sim.plant_time_h < sim.config.fade_duration_h - 1e-9:
         report = sim.long_step()
@@ -252,7 +254,7 @@ def test_no_node_crosses_a_face_in_a_full_pillar_fade():
 def test_no_node_ends_inside_the_petal_in_a_full_flower_fade():
     """Fig. 10's whole flower, 5 h: every long step settles and no node lies inside the
     material of a cell it does not belong to (an independent, static check)."""
-    sim = Simulation(SimConfig(scene='flower'))
+    sim = Simulation(SimConfig(solver='dynamics', scene='flower'))
     while sim.plant_time_h < sim.config.fade_duration_h - 1e-9:
         report = sim.long_step()
         assert report.settled
@@ -265,7 +267,7 @@ def test_grid_broad_phase_stays_small_when_a_node_is_flung_far_away():
     the scene's extent (it once allocated gigabytes here) and must find the same pairs as
     the axis window."""
     from asagao_ros.core.collision import build_candidate_pairs
-    sim = Simulation(SimConfig(scene='pillar'))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar'))
     x = sim.positions.copy()
     far = int(sim.free_nodes[-1])
     x[far] = (1.0e3, -2.0e3, 5.0e2)

@@ -11,7 +11,7 @@ SPACED = [(0.0, 0.0, 0.0), (0.1, 0.0, 0.0), (0.0, 0.1, 0.0)]
 
 @pytest.fixture(scope='module')
 def config():
-    return SimConfig(scene='pillar', max_short_steps=20000)
+    return SimConfig(solver='dynamics', scene='pillar', max_short_steps=20000)
 
 
 def test_each_flower_fades_exactly_as_it_would_alone(config):
@@ -63,7 +63,7 @@ def test_spheres_stay_apart_through_the_fade(config):
 
 
 def test_fixed_parts_are_never_stepped():
-    garden = Garden(SimConfig(scene='flower', fix_lower_half=True, max_short_steps=3000),
+    garden = Garden(SimConfig(solver='dynamics', scene='flower', fix_lower_half=True, max_short_steps=3000),
                     SPACED[:2])
     fixed = garden.flowers[0].fixed_mask
     before = [f.positions[fixed].copy() for f in garden.flowers]

@@ -10,7 +10,7 @@ from asagao_ros.core.player import Player
 
 # The pillar, long steps short enough that a few of them fit in a quick test, and slices
 # small enough that every long step spans several frames.
-CONFIG = SimConfig(scene='pillar', long_step_h=0.25)
+CONFIG = SimConfig(solver='dynamics', scene='pillar', long_step_h=0.25)
 STEPS_PER_FRAME = 300
 END_H = 1.0
 PLANT_HOURS_PER_SECOND = 0.1    # a long step every 2.5 s of the simulated clock

@@ -16,7 +16,7 @@ from asagao_ros.core.simulation import SimConfig, Simulation
 @pytest.fixture(scope='module')
 def pillar_reference():
     """The pillar's first two long steps by the dynamics, run to a 1e-8 N residual."""
-    cfg = SimConfig(scene='pillar', max_short_steps=2_000_000)
+    cfg = SimConfig(solver='dynamics', scene='pillar', max_short_steps=2_000_000)
     sim = Simulation(cfg.replace(delta_x_m=1e-8 * cfg.tau_s / 1.0))
     assert sim.damping_c == pytest.approx(1.0)
     states = []
@@ -28,7 +28,7 @@ def pillar_reference():
 
 
 def test_lands_where_the_dynamics_settle_on_the_pillar(pillar_reference):
-    sim = Simulation(SimConfig(scene='pillar'))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar'))
     for ref in pillar_reference:
         report = quasistatic.long_step(sim, residual_n=1e-8)
         assert report.converged and report.residual_n < 1e-8
@@ -38,7 +38,7 @@ def test_lands_where_the_dynamics_settle_on_the_pillar(pillar_reference):
 
 
 def test_reported_residual_is_the_integrators_force():
-    sim = Simulation(SimConfig(scene='pillar', collision_scope='none'))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar', collision_scope='none'))
     report = quasistatic.long_step(sim, residual_n=1e-7)
     force = np.empty_like(sim.positions)
     spring_forces(sim.positions, sim.spring_i, sim.spring_j, sim.spring_k, sim.spring_rest,
@@ -50,7 +50,7 @@ def test_reported_residual_is_the_integrators_force():
 
 
 def test_no_node_crosses_a_face_and_the_energy_falls():
-    sim = Simulation(SimConfig(scene='pillar', audit_crossings=True))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar', audit_crossings=True))
     for _ in range(3):
         energy_before = None
         previous = sim.spring_rest.copy()
@@ -65,7 +65,7 @@ def test_no_node_crosses_a_face_and_the_energy_falls():
 
 
 def test_fixed_nodes_never_move_and_velocities_are_zero():
-    sim = Simulation(SimConfig(scene='flower', fix_lower_half=True))
+    sim = Simulation(SimConfig(solver='dynamics', scene='flower', fix_lower_half=True))
     fixed = sim.fixed_mask
     before = sim.positions[fixed].copy()
     quasistatic.long_step(sim, residual_n=1e-4, max_iterations=500)
@@ -74,7 +74,7 @@ def test_fixed_nodes_never_move_and_velocities_are_zero():
 
 
 def test_a_state_at_rest_is_left_alone():
-    sim = Simulation(SimConfig(scene='pillar'))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar'))
     quasistatic.long_step(sim, residual_n=1e-8)
     x = sim.positions.copy()
     report = quasistatic.solve_equilibrium(sim, residual_n=1e-6)
@@ -83,11 +83,11 @@ def test_a_state_at_rest_is_left_alone():
 
 
 def test_warm_start_from_the_previous_long_step_is_cheaper_than_from_the_bloom():
-    sim = Simulation(SimConfig(scene='pillar'))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar'))
     quasistatic.long_step(sim, residual_n=1e-8)
     quasistatic.long_step(sim, residual_n=1e-8)
     warm = quasistatic.long_step(sim, residual_n=1e-8)
-    cold = Simulation(SimConfig(scene='pillar'))
+    cold = Simulation(SimConfig(solver='dynamics', scene='pillar'))
     cold.plant_time_h = sim.plant_time_h
     cold._update_rest_lengths()
     from_bloom = quasistatic.solve_equilibrium(cold, residual_n=1e-8)
@@ -96,7 +96,7 @@ def test_warm_start_from_the_previous_long_step_is_cheaper_than_from_the_bloom()
 
 @pytest.mark.parametrize('scope', ['none', 'tips_first', 'all'])
 def test_every_collision_scope_runs_and_tips_first_widens_after_a_contact(scope):
-    sim = Simulation(SimConfig(scene='pillar', collision_scope=scope))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar', collision_scope=scope))
     for _ in range(3):
         report = quasistatic.long_step(sim, residual_n=1e-6, max_iterations=5000)
         assert np.all(np.isfinite(sim.positions))
@@ -108,7 +108,7 @@ def test_every_collision_scope_runs_and_tips_first_widens_after_a_contact(scope)
 
 
 def test_the_dynamics_finish_a_long_step_the_solver_could_not():
-    sim = Simulation(SimConfig(scene='pillar'))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar'))
     report = quasistatic.long_step(sim, residual_n=1e-8, max_iterations=5,
                                    fallback_short_steps=300000)
     assert report.iterations == 5 and report.short_steps > 0
@@ -116,8 +116,8 @@ def test_the_dynamics_finish_a_long_step_the_solver_could_not():
 
 
 def test_substeps_apply_the_contraction_gradually_to_the_same_rest():
-    one = Simulation(SimConfig(scene='pillar', collision_scope='none'))
-    four = Simulation(SimConfig(scene='pillar', collision_scope='none'))
+    one = Simulation(SimConfig(solver='dynamics', scene='pillar', collision_scope='none'))
+    four = Simulation(SimConfig(solver='dynamics', scene='pillar', collision_scope='none'))
     a = quasistatic.long_step(one, residual_n=1e-8)
     b = quasistatic.long_step(four, residual_n=1e-8, substeps=4)
     assert a.converged and b.converged and b.substeps == 4
@@ -131,7 +131,7 @@ def test_substeps_apply_the_contraction_gradually_to_the_same_rest():
     (dict(substeps=2), 'start_rest'),
 ])
 def test_bad_options_are_refused(kwargs, match):
-    sim = Simulation(SimConfig(scene='pillar'))
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar'))
     with pytest.raises(ValueError, match=match):
         quasistatic.solve_equilibrium(sim, **kwargs)
 

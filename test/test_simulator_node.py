@@ -499,8 +499,11 @@ def _wait_running(client, proc, timeout=START_TIMEOUT_S):
 
 
 def test_answers_within_100_ms_while_stepping(ros_env, client_context):
+    """The live preset (the paper's dynamics, 25 short steps a frame, ~40 ms): every
+    parameter set and service call is answered between frames. (The default Newton
+    flower's frame is one iteration, ~0.1 s, which a request may wait for.)"""
     context, executor = client_context
-    proc = start(ros_env, 'asagao_ros.simulator_node')
+    proc = start(ros_env, 'asagao_ros.simulator_node', '--params-file', 'params/live.yaml')
     try:
         client = Client(context, executor)
         _wait_running(client, proc)

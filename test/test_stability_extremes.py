@@ -145,7 +145,7 @@ def names_a_bound(message, drawn):
 @given(PARAMETER_SETS)
 def test_every_parameter_set_runs_finite_and_penetration_free_or_is_refused(
         capped_core, drawn):
-    cfg = SimConfig(scene='pillar', max_short_steps=SHORT_STEP_CAP, **drawn)
+    cfg = SimConfig(solver='dynamics', scene='pillar', max_short_steps=SHORT_STEP_CAP, **drawn)
     try:
         sim = Simulation(cfg)
     except ValueError as err:
@@ -237,7 +237,7 @@ def _bound(cfg):
 
 
 def test_gamma_zero_changes_nothing_with_either_solver():
-    cfg = SimConfig(scene='pillar', gamma_inner=0.0, gamma_outer=0.0)
+    cfg = SimConfig(solver='dynamics', scene='pillar', gamma_inner=0.0, gamma_outer=0.0)
     sim = Simulation(cfg)
     rest = sim.spring_rest.copy()
     start = sim.positions.copy()
@@ -254,7 +254,7 @@ def test_gamma_zero_changes_nothing_with_either_solver():
 
 
 def test_gamma_at_its_maximum_runs_finite_or_is_refused_by_the_tau_bound():
-    cfg = SimConfig(scene='pillar', gamma_inner=0.95, gamma_outer=0.95, max_short_steps=20000)
+    cfg = SimConfig(solver='dynamics', scene='pillar', gamma_inner=0.95, gamma_outer=0.95, max_short_steps=20000)
     try:
         sim = Simulation(cfg)
     except ValueError as err:
@@ -271,7 +271,7 @@ def test_gamma_at_its_maximum_runs_finite_or_is_refused_by_the_tau_bound():
 
 
 def test_tau_at_the_bound_runs_and_just_above_is_refused_naming_it():
-    cfg = SimConfig(scene='pillar', max_short_steps=20000)
+    cfg = SimConfig(solver='dynamics', scene='pillar', max_short_steps=20000)
     bound = _bound(cfg)
     sim = Simulation(cfg.replace(tau_s=bound * (1 - 1e-6)))
     sim.long_step()
@@ -282,7 +282,7 @@ def test_tau_at_the_bound_runs_and_just_above_is_refused_naming_it():
 
 def test_tau_at_the_bound_is_stable_over_a_long_run():
     """At the bound the step's amplification is 1: after many steps nothing has grown."""
-    cfg = SimConfig(scene='pillar', max_short_steps=100000, delta_x_m=1e-12)
+    cfg = SimConfig(solver='dynamics', scene='pillar', max_short_steps=100000, delta_x_m=1e-12)
     bound = _bound(cfg)
     sim = Simulation(cfg.replace(tau_s=bound * (1 - 1e-6)))
     sim.long_step()
@@ -296,7 +296,7 @@ def test_gamma_change_at_the_maximum_rate_in_mid_run():
     penetration-free, by the dynamics and by the quasi-static solver."""
     low_a, _ = _range('decay_rate_a')
     low_fade, _ = _range('fade_duration_h')
-    cfg = SimConfig(scene='pillar', gamma_inner=0.0, gamma_outer=0.0, decay_rate_a=low_a,
+    cfg = SimConfig(solver='dynamics', scene='pillar', gamma_inner=0.0, gamma_outer=0.0, decay_rate_a=low_a,
                     fade_duration_h=low_fade, long_step_h=low_fade, max_short_steps=20000)
     try:
         bound_cfg = cfg.replace(gamma_inner=0.95)

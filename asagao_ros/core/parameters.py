@@ -232,10 +232,11 @@ PARAMETERS = (
               'take to settle once plant time reached end_time_h; after it the fade counts '
               'as finished anyway (with a warning); 0 = wait as long as it takes', LIVE,
               (0.0, 86400.0, 0.0)),
-    ParamSpec('max_short_steps_per_frame', INTEGER, 25, '', 'Short steps (or solver '
-              'iterations) of one frame: the work per frame, never a wall-time budget, so two '
+    ParamSpec('max_short_steps_per_frame', INTEGER, 1, '', 'Solver iterations (or short '
+              'steps) of one frame: the work per frame, never a wall-time budget, so two '
               'runs take the same path; bounded so the executor answers between frames '
-              '(25 flower short steps take about 40 ms)', LIVE, (1, 10000000, 1)),
+              '(one Newton iteration of the flower takes about 0.1 s, 25 short steps of '
+              'the dynamics presets about 40 ms)', LIVE, (1, 10000000, 1)),
     ParamSpec('penetration_check_period_s', DOUBLE, 1.0, 's', 'How often the independent '
               'penetration count on /diagnostics is recomputed (tens of ms for the '
               'flower); 0 = never', LIVE, (0.0, 3600.0, 0.0)),

@@ -27,10 +27,12 @@ from .stability import largest_stiffness_eigenvalue, stable_tau
 from .wilt import WiltSchedule
 
 SCENES = ('pillar', 'flower')
-# How a long step reaches rest: the paper's short steps with its node-face collision (the
-# default), Newton on springs, gravity, contact barrier and cell volumes
-# (:mod:`asagao_ros.core.newton`: no self-intersection, no inverted cell; slow on the
-# flower today, see the README), or L-BFGS on the paper's forces (:mod:`.quasistatic`).
+# How a long step reaches rest: Newton on springs, gravity, contact barrier and cell
+# volumes (the default, :mod:`asagao_ros.core.newton`: the rest state to a force
+# residual, no self-intersection, no inverted cell), the paper's short steps with its
+# node-face collision until the delta_x rule (``dynamics``, params/paper.yaml and the
+# fast / live presets: faster, but the curled petal passes through itself), or L-BFGS
+# on the paper's forces (:mod:`.quasistatic`).
 SOLVERS = ('dynamics', 'newton', 'quasistatic')
 # No node moves farther in one Newton iteration [m]: a tenth of the flower's smallest
 # cell dimension at the tip, so a step through soft bending modes cannot fling a node.
@@ -81,7 +83,7 @@ class SimConfig:
     contact_stiffness: float = 300.0     # [N/m] of that push
     fix_lower_half: bool = True          # the paper's cut (2.5): the tube is not stepped
     audit_crossings: bool = False
-    solver: str = 'dynamics'             # 'newton': the rest state, contact-safe; 'quasistatic': L-BFGS
+    solver: str = 'newton'               # 'dynamics': the paper's short steps; 'quasistatic': L-BFGS
     residual_tolerance_n: float = 1e-6   # [N] the newton / quasistatic stopping rule
     barrier_distance_m: float = 1e-4     # d_hat: contact acts between pairs closer than this
     barrier_stiffness: float = 100.0     # kappa [N/m] of the contact barrier
