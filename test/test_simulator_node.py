@@ -329,7 +329,7 @@ def test_gamma_refused_with_the_cores_stability_reason(harness):
 # ----- reproducible runs ----------------------------------------------------------------
 
 PILLAR_REPRO = {'scene': 'pillar', 'plant_hours_per_second': 0.5, 'long_step_h': 0.25,
-                'end_time_h': 0.75, 'max_short_steps_per_frame': 300, 'publish_rate_hz': 20.0,
+                'end_time_h': 0.75, 'max_short_steps_per_frame': 3, 'publish_rate_hz': 20.0,
                 'settle_timeout_s': 0.0}
 
 
@@ -404,8 +404,9 @@ def test_two_runs_publish_identical_meshes_at_identical_plant_times(harness):
 
 def test_lag_behind_the_plant_clock_on_diagnostics(harness):
     sim, client = harness(scene='pillar', plant_hours_per_second=2.0, long_step_h=0.25,
-                          end_time_h=1.0, max_short_steps_per_frame=50)
-    # 50 short steps a frame are far too few for 2 h/s: the mesh falls behind the clock.
+                          end_time_h=1.0, max_short_steps_per_frame=1)
+    # One Newton iteration a frame (a long step takes 10-20) is far too little for 2 h/s:
+    # the mesh falls behind the clock.
     client.spin_until(lambda: float(client.state.get('plant_lag_h', 0)) > 0.3, 20.0,
                       'a lag behind the plant clock')
     lag = float(client.state['plant_lag_h'])
@@ -464,7 +465,8 @@ def test_pause_step_reset(harness):
 
 
 def test_solver_switches_to_quasistatic_while_running(harness):
-    sim, client = harness(scene='pillar', plant_hours_per_second=0.5, long_step_h=0.25)
+    sim, client = harness(scene='pillar', plant_hours_per_second=0.5, long_step_h=0.25,
+                          max_short_steps_per_frame=25)
     assert client.set_paused(True).success
     paused_at = sim.simulation.plant_time_h
     results = client.set(solver='quasistatic', residual_tolerance_n=1e-7)
