@@ -106,6 +106,7 @@ def summary(result):
         'shrink_ratio': radius / bloom_radius,
         'first_contact_h': float(result['hours'][contacts[0]]) if contacts.size else None,
         'wall_s': float(np.sum(result['wall_s'])),
+        'cpu_s': float(np.sum(result['cpu_s'])),
         'self_intersections': int(np.max(result['self_intersections'])),
         'inverted_cells': int(np.max(result['inverted_cells'])),
         'settled': int(np.sum(result['settled'])), 'long_steps': int(result['hours'].size),
@@ -202,6 +203,7 @@ def scene_section(config, gammas_inner, gammas_outer, results, stats, image_name
     table."""
     rows = [summary(r) for r in results]
     walls = [r['wall_s'] for r in rows if 'error' not in r]
+    cpus = [r['cpu_s'] for r in rows if 'error' not in r]
     lines = [
         f'## {config.scene}', '',
         f'{len(gammas_inner)} x {len(gammas_outer)} grid: gamma_i '
@@ -210,22 +212,22 @@ def scene_section(config, gammas_inner, gammas_outer, results, stats, image_name
         f'(residual {config.residual_tolerance_n:g} N, at most {config.max_short_steps} '
         f'iterations per long step), D {config.sections}, {config.long_step_h:g} h long '
         f'steps to {end_h:g} h (of a {config.fade_duration_h:g} h fade). Fades: {sum(walls):.0f} s of solving in '
-        f'all (largest {max(walls, default=0):.0f} s); this sweep: {stats.computed} computed, '
+        f'all (largest {max(walls, default=0):.0f} s), {sum(cpus):.0f} s of CPU time; this sweep: {stats.computed} computed, '
         f'{stats.cached} from the cache, {stats.wall_s:.0f} s on {stats.where}'
         f"{f' ({stats.workers} workers)' if stats.workers > 1 else ''}.", '',
         f'![{config.scene}: final shapes over the grid](img/{image_name})', '',
         '| gamma_i | gamma_o | tip curl deg | tip height mm | flower radius mm | shrink | '
-        'first contact h | wall s | crossings | inverted | rest |',
-        '|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|']
+        'first contact h | wall s | CPU s | crossings | inverted | rest |',
+        '|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|']
     for k, s in enumerate(rows):
         gi, go = gammas_inner[k % len(gammas_inner)], gammas_outer[k // len(gammas_inner)]
         if 'error' in s:
-            lines.append(f"| {gi:g} | {go:g} | {s['error']} |||||||||")
+            lines.append(f"| {gi:g} | {go:g} | {s['error']} ||||||||||")
             continue
         lines.append(
             f"| {gi:g} | {go:g} | {s['tip_curl_deg']:.1f} | {s['tip_height_m'] * 1e3:.1f} | "
             f"{s['flower_radius_m'] * 1e3:.1f} | {s['shrink_ratio']:.3f} | "
-            f"{_fmt_h(s['first_contact_h'])} | {s['wall_s']:.2f} | "
+            f"{_fmt_h(s['first_contact_h'])} | {s['wall_s']:.2f} | {s['cpu_s']:.2f} | "
             f"{s['self_intersections']} | {s['inverted_cells']} | "
             f"{s['settled']}/{s['long_steps']} |")
     lines.append('')
@@ -247,7 +249,8 @@ def page(sections, meta):
         'positive toward the axis, mean over the pillars), the tip height and the flower '
         'radius (largest distance of a node from the axis) at the end, its ratio to the '
         'bloom\'s radius, the plant time of the first long step that ends with a contact '
-        '(`-`: none), the wall time of the solving, the largest number of exact '
+        '(`-`: none), the wall and CPU time of the solving (the CPU time is what the fade '
+        'costs on a core of its own), the largest number of exact '
         'edge-triangle self-intersections (`crossings`) and of inverted cells over the long '
         'steps (`core/audit.py`; both must be 0), and the long steps that reached the '
         'residual (`rest`). Pictures: side view in the plane of the first pillar, the bloom '

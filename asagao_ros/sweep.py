@@ -42,7 +42,7 @@ PHYSICS_SOURCES = ('topology.py', 'bloom.py', 'wilt.py', 'kernels.py', 'collisio
 DIGEST_KINDS = ('core', 'physics')
 # What run_task records, in the key: raised whenever _one_fade records something else, so
 # that an edit elsewhere in this module (progress, executor) keeps the cache valid.
-RESULT_VERSION = 1
+RESULT_VERSION = 2
 # A task's wall times are its stepping only; the first task in a process would also pay
 # for loading (or compiling) the kernels, so each process warms up a solver's kernels
 # once, before its first fade with that solver.
@@ -166,16 +166,18 @@ def _one_fade(task, record):
     from asagao_ros.core.simulation import Simulation
     sim = Simulation(task.config)
     steps = {name: [] for name in (
-        'hours', 'short_steps', 'settled', 'hit_cap', 'contacts', 'wall_s', 'residual_n',
+        'hours', 'short_steps', 'settled', 'hit_cap', 'contacts', 'wall_s', 'cpu_s',
+        'residual_n',
         'equilibrium_residual_n', 'self_intersections', 'inverted_cells', 'penetrations',
         'tip_radius_m', 'tip_height_m', 'tip_curl_deg', 'flower_radius_m', 'curls_deg',
         'positions')}
     bloom = dict(positions=sim.bloom_positions.copy(), **sim.tip_metrics())
     total = slowest = 0.0
     for h in task.hours:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         report = sim.long_step(h - sim.plant_time_h, max_short_steps=task.max_short_steps)
         wall = time.perf_counter() - start
+        cpu = time.process_time() - cpu
         total += wall
         slowest = max(slowest, wall)
         if not record:
@@ -186,6 +188,7 @@ def _one_fade(task, record):
         steps['hit_cap'].append(report.hit_cap)
         steps['contacts'].append(report.contacts)
         steps['wall_s'].append(wall)
+        steps['cpu_s'].append(cpu)
         steps['residual_n'].append(report.residual_n)
         steps['equilibrium_residual_n'].append(
             quasistatic.equilibrium_residual(sim) if task.equilibrium_residual else math.nan)
@@ -203,7 +206,8 @@ def run_task(task, expected_digest=None):
     """Run one :class:`FadeTask`; returns its result as ``{name: numpy array}``.
 
     Per long step (arrays of K): ``hours``, ``short_steps``, ``settled``, ``hit_cap``,
-    ``contacts``, ``wall_s`` [s], ``residual_n`` [N] (the solver's), and after it the
+    ``contacts``, ``wall_s`` [s], ``cpu_s`` [s] (this process's CPU time: on a shared
+    machine the cost of the step itself), ``residual_n`` [N] (the solver's), and after it the
     exact audits ``self_intersections``, ``inverted_cells``, ``penetrations``, the tip
     metrics ``tip_radius_m``, ``tip_height_m``, ``tip_curl_deg``, ``flower_radius_m``,
     ``curls_deg`` [K, pillars], ``positions`` [K, N, 3] m and ``equilibrium_residual_n``

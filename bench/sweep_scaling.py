@@ -9,7 +9,8 @@ the scene's rest-state solver; by default the pillar's whole atlas), run with th
 off. ``1`` is the plain serial executor (each fade
 in this process, one after the other; its per-fade wall times are the task sizes); ``N >
 1`` a LocalCluster of N single-threaded worker processes on 127.0.0.1, its start-up
-(processes, imports, kernels loaded from Numba's cache) included, as a user waits for it.
+(processes, imports, kernels loaded from Numba's cache; measured apart) included, as a
+user waits for it.
 Each mode is timed ``--repeats`` times, modes interleaved so that a change of the
 machine's load hits all alike; the medians and their ratio are reported, with the load
 average before and after (the cores may be shared) and a control: the same pure-Python
@@ -55,11 +56,14 @@ def serial_sweep(tasks):
 
 def cluster_sweep(tasks, workers):
     """A LocalCluster sweep of ``workers`` processes, cache off: (wall [s] with start-up,
-    start-up [s])."""
+    start-up [s]: the processes up and each one's kernels loaded)."""
     with tempfile.TemporaryDirectory() as cache:
         start = time.perf_counter()
         with sweep.Executor(workers=workers) as executor:
-            executor.client(warm=[(tasks[0].config.solver, False)])
+            client = executor.client(warm=[(tasks[0].config.solver, False)])
+            # Each worker loads the kernels once (what its first task would do anyway),
+            # so that the start-up is counted apart from the fades.
+            client.run(sweep._warm_up, tasks[0].config.solver, False)
             startup = time.perf_counter() - start
             _, stats = sweep.run(tasks, executor=executor, cache_dir=cache,
                                  use_cache=False, progress=False)

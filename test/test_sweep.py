@@ -14,7 +14,7 @@ import pytest
 from asagao_ros import atlas, sweep
 
 # Timings and the worker's name differ between runs by nature; everything else must not.
-UNTIMED = ('wall_s', 'walls_s', 'worst_step_s', 'worker')
+UNTIMED = ('wall_s', 'cpu_s', 'walls_s', 'worst_step_s', 'worker')
 
 
 def _tasks():
@@ -141,6 +141,6 @@ def test_the_atlas_writes_its_table_and_picture(serial, tmp_path):
     rows = [line for line in text.splitlines() if line.startswith('| 0.')]
     assert len(rows) == 4
     # Every cell's crossings and inverted cells are 0 (the rest-state solver's promise).
-    assert all(line.split('|')[9:11] == [' 0 ', ' 0 '] for line in rows), rows
+    assert all(line.split('|')[10:12] == [' 0 ', ' 0 '] for line in rows), rows
     assert '4 from the cache' in text
     assert (tmp_path / 'img' / 'atlas-pillar.png').stat().st_size > 10_000
