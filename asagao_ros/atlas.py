@@ -6,8 +6,10 @@
 
 For each scene, a grid of gamma_i x gamma_o (default 6 x 4 over gamma_i 0.1-0.95 and
 gamma_o 0-0.3) fades from the bloom to the end of the fade with the scene's rest-state
-solver (``params/<scene>_rest.yaml``: Newton, contact-safe, 1e-7 N per long step) or the
-configuration of ``--params-file``. The fades run through :mod:`asagao_ros.sweep` (a
+solver (``params/<scene>_rest.yaml`` where there is one, else ``params/<scene>.yaml``:
+Newton, contact-safe) or the configuration of ``--params-file``. Slow for the flower: a
+Newton flower fade takes one to tens of CPU minutes depending on gamma_i (``msg_docs/
+atlas.md`` has the measured times), so ``--flower-grid 3x2`` is the quick look. The fades run through :mod:`asagao_ros.sweep` (a
 LocalCluster with one worker per core, an existing cluster, or serially; results cached by
 content, so a rerun only computes what changed and an interrupted atlas resumes).
 
@@ -274,7 +276,8 @@ def main(argv=None):
                                      description=__doc__.splitlines()[0])
     parser.add_argument('--scene', default='both', choices=SCENES + ('both',))
     parser.add_argument('--params-file', help='ROS 2 params file of the base configuration '
-                        '(default params/<scene>_rest.yaml); its scene is replaced by --scene')
+                        '(default params/<scene>_rest.yaml, else params/<scene>.yaml); its '
+                        'scene is replaced by --scene')
     parser.add_argument('--grid', type=parse_grid, default=DEFAULT_GRID, metavar='IxO',
                         help='gamma_i values x gamma_o values (default 6x4)')
     for scene in SCENES:
