@@ -9,6 +9,13 @@ task order:
   processes with one thread each, bound to 127.0.0.1, no dashboard;
 - ``scheduler='tcp://HOST:PORT'``: an existing Dask cluster. Its workers must import
   this same checkout of ``asagao_ros``: a worker whose sources differ refuses the task.
+  For example, in this checkout's virtualenv on each machine::
+
+      dask scheduler --host HOST --port 8786 --dashboard-address 127.0.0.1:0
+      dask worker tcp://HOST:8786 --nthreads 1 --nworkers CORES    # every machine
+      python -m asagao_ros.atlas --scheduler tcp://HOST:8786
+
+  (one thread per worker so each fade's wall time is its own).
 
 A task's key is the sha1 of its configuration, plant times, caps, the version of what a
 task records (:data:`RESULT_VERSION`) and the digest of the sources its result depends on

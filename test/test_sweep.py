@@ -1,10 +1,14 @@
-"""asagao_ros.sweep: the same fades serially and on a 2-worker LocalCluster on loopback are
-bit-identical, a killed worker's task is rerun and the sweep completes, and a second run of
-the same grid computes nothing (the content-addressed cache). Pillar scene, 2 x 2 grid of
+"""asagao_ros.sweep: the same fades serially, on a 2-worker LocalCluster and on a cluster of
+a dask scheduler and two dask workers (all on loopback) are bit-identical, a killed
+worker's task is rerun and the sweep completes, and a second run of the same grid computes
+nothing (the content-addressed cache). Pillar scene, 2 x 2 grid of
 gammas, 1 h of plant time (two long steps), the rest-state solver of params/pillar_rest.yaml.
 """
+import json
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 
@@ -58,6 +62,42 @@ def test_local_cluster_of_two_workers_is_bitwise_the_serial_run(serial, tmp_path
     assert (stats.where, stats.workers, stats.computed) == ('LocalCluster', 2, 4)
     # Run in the workers, not here.
     assert all(not r['worker'].item().endswith(f':{os.getpid()}') for r in results)
+    _assert_bitwise_equal(results, serial[0])
+
+
+def test_an_existing_cluster_is_bitwise_the_serial_run(serial, tmp_path):
+    """A scheduler and two workers started as a cluster's are (dask scheduler, dask
+    worker), on loopback, reached by --scheduler's address."""
+    address_file = tmp_path / 'scheduler.json'
+    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=str(tmp_path))
+    scheduler = subprocess.Popen(
+        [sys.executable, '-m', 'distributed.cli.dask_scheduler', '--host', '127.0.0.1',
+         '--port', '0', '--dashboard-address', '127.0.0.1:0',
+         '--scheduler-file', str(address_file)], **quiet)
+    workers = subprocess.Popen(
+        [sys.executable, '-m', 'distributed.cli.dask_worker', '--scheduler-file',
+         str(address_file), '--host', '127.0.0.1', '--nworkers', '2', '--nthreads', '1',
+         '--no-dashboard'], **quiet)
+    try:
+        deadline = time.monotonic() + 60
+        while not address_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        address = json.loads(address_file.read_text())['address']
+        assert address.startswith('tcp://127.0.0.1:')
+        from dask.distributed import Client
+        with Client(address) as client:
+            client.wait_for_workers(2, timeout=120)
+        results, stats = sweep.run(_tasks(), scheduler=address, cache_dir=str(tmp_path),
+                                   progress=False)
+    finally:
+        for process in (workers, scheduler):
+            process.terminate()
+            try:
+                process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+    assert (stats.where, stats.workers, stats.computed) == (address, 2, 4)
     _assert_bitwise_equal(results, serial[0])
 
 
