@@ -1,18 +1,15 @@
 """The reference fade every accuracy figure is measured against, and the error measure.
 
-    python bench/reference.py --scene flower|pillar|both [--hours 5] [--cap 400000]
+    python bench/reference.py --scene flower|pillar|both [--hours 5] [--cap 5000]
                               [--workers N | --scheduler tcp://HOST:PORT]   # compute and cache
 
-The reference is the paper's own dynamics (the exponential integrator, 2.4 (3)-(6)) on the
-same scene, gammas and contacts, run per long step to a force residual of
-``REFERENCE_RESIDUAL_N`` (the stopping rule delta_x = residual tau / c: an overdamped node
-moves F tau / c per short step), with a cap of ``--cap`` short steps per long step. The
-rest state is not unique (the petal can buckle more than one way), and the dynamics define
-which one the flower reaches: that is why the reference is the integrator and not the
-equilibrium solver. Where the contacts chatter (a node sliding across a face edge, where
-the penalty's force field has no zero) the dynamics never settle; the reference is then
-where they are at the cap, and its own residual is stored beside it, so a table can say
-where no rest state exists.
+The reference is the rest state of every long step (:mod:`asagao_ros.core.newton`, the
+default solver, each long step warm-started from the last) on the same scene and gammas,
+solved to a force residual of ``REFERENCE_RESIDUAL_N``, 1e-9 N (1,000 times below the
+default stopping rule), with a cap of ``--cap`` Newton iterations per long step. The paper's
+dynamics are measured against it: how far their delta_x rule stops from rest. (It was the
+dynamics themselves run to a 1e-8 N residual, about 50 minutes for the flower, and where
+their penalty contacts chatter they never came to rest.)
 
 Computed through :mod:`asagao_ros.sweep` (several references at once run in parallel) and
 cached under ``bench/.cache/`` keyed by the configuration, the plant times, the residual,
@@ -25,7 +22,6 @@ at another resolution D are compared at the nodes of the common cross-sections.
 """
 import argparse
 import glob
-import math
 import os
 
 import numpy as np
@@ -38,8 +34,8 @@ from asagao_ros.core.simulation import SimConfig  # noqa: E402
 
 CACHE_DIR = os.path.join(_common.BENCH, '.cache')
 CACHE_PREFIX = 'reference'
-REFERENCE_RESIDUAL_N = 1e-8
-DEFAULT_CAP = {'pillar': 1_000_000, 'flower': 250_000}
+REFERENCE_RESIDUAL_N = 1e-9
+DEFAULT_CAP = {'pillar': 5_000, 'flower': 5_000}
 # The physics a reference depends on (not the solver, not the node).
 _PHYSICS = sweep.PHYSICS_SOURCES
 physics_digest = sweep.physics_digest
@@ -49,24 +45,15 @@ _PER_STEP = ('hours', 'positions', 'residual_n', 'short_steps', 'curls_deg', 'wa
 
 
 def reference_config(config):
-    """The configuration the reference runs with: the run's scene and physics, the
-    paper's dynamics, and the reference's stopping rule (solver fields are dropped)."""
-    cfg = config
-    if hasattr(cfg, 'solver'):
-        cfg = cfg.replace(solver='dynamics')
-    return cfg.replace(delta_x_m=REFERENCE_RESIDUAL_N * cfg.tau_s / _damping(cfg),
-                       audit_crossings=False)
-
-
-def _damping(cfg):
-    k_max = max(cfg.k_pillar_along, cfg.k_pillar_across, cfg.k_pillar_diagonal,
-                cfg.k_membrane_along, cfg.k_membrane_across, cfg.k_membrane_diagonal)
-    return cfg.alpha * math.sqrt(k_max * cfg.node_mass_kg)
+    """The configuration the reference runs with: the run's scene and physics, the rest
+    state (Newton) and the reference's stopping rule (the run's solver is dropped)."""
+    return config.replace(solver='newton', residual_tolerance_n=REFERENCE_RESIDUAL_N,
+                          audit_crossings=False)
 
 
 def reference_task(config, *, end_h=None, cap=None):
     """The :class:`asagao_ros.sweep.FadeTask` of ``config``'s reference fade to ``end_h``
-    (default the whole fade), ``cap`` short steps per long step at most."""
+    (default the whole fade), ``cap`` Newton iterations per long step at most."""
     cfg = reference_config(config)
     cap = DEFAULT_CAP[cfg.scene] if cap is None else int(cap)
     return sweep.FadeTask(cfg, plant_hours(cfg, end_h), max_short_steps=cap,
@@ -75,11 +62,10 @@ def reference_task(config, *, end_h=None, cap=None):
 
 
 def _as_reference(result, steps=None):
-    """A sweep result as the reference dict (its residual is the equilibrium residual),
-    cut to its first ``steps`` long steps."""
+    """A sweep result as the reference dict (its residual is Newton's own: springs,
+    gravity, contact and cell barriers), cut to its first ``steps`` long steps."""
     n = len(result['hours']) if steps is None else steps
-    out = {name: result[name][:n] for name in _PER_STEP if name != 'residual_n'}
-    out['residual_n'] = result['equilibrium_residual_n'][:n]
+    out = {name: result[name][:n] for name in _PER_STEP}
     out['bloom'] = result['bloom_positions']
     out['config_key'] = result['family_key']
     return out
@@ -183,7 +169,8 @@ def main(argv=None):
         print(f'reference {scene}:')
         for h, r, n, w in zip(ref['hours'], ref['residual_n'], ref['short_steps'],
                               ref['wall_s']):
-            print(f'{h:4.1f} h  {int(n):8d} short steps  {w:7.1f} s  residual {r:.2e} N')
+            print(f'{h:4.1f} h  {int(n):6d} Newton iterations  {w:7.1f} s  residual {r:.2e} N')
+
 
 if __name__ == '__main__':
     main()
