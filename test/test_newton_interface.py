@@ -1,7 +1,7 @@
-"""solver: newton through the interfaces a user touches: ``asagao_render --params
-params/pillar_rest.yaml`` writes an MCAP whose every published mesh, welded back from its
-TRIANGLE_LIST, has no edge through a triangle (the exact audit), and the recorded pillar
-curls down as it fades."""
+"""solver: newton (the default) through the interfaces a user touches: ``asagao_render
+--params params/pillar.yaml`` writes an MCAP whose every published mesh, welded back from
+its TRIANGLE_LIST, has no edge through a triangle (the exact audit), and the recorded
+pillar curls down as it fades."""
 import os
 import subprocess
 import sys
@@ -15,7 +15,7 @@ from visualization_msgs.msg import Marker
 from asagao_ros.core import audit
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-PRESET = os.path.join(REPO, 'params', 'pillar_rest.yaml')
+PRESET = os.path.join(REPO, 'params', 'pillar.yaml')
 
 
 def _render(tmp_path, name, *extra):
@@ -42,7 +42,7 @@ def _tip_reach_m(nodes):
 @pytest.fixture(scope='module')
 def renders(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('newton-render')
-    return _render(tmp, 'pillar_rest')
+    return _render(tmp, 'pillar')
 
 
 def test_every_published_mesh_of_the_rest_preset_is_free_of_self_intersection(renders):

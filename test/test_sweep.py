@@ -2,7 +2,7 @@
 a dask scheduler and two dask workers (all on loopback) are bit-identical, a killed
 worker's task is rerun and the sweep completes, and a second run of the same grid computes
 nothing (the content-addressed cache). Pillar scene, 2 x 2 grid of
-gammas, 1 h of plant time (two long steps), the rest-state solver of params/pillar_rest.yaml.
+gammas, 1 h of plant time (two long steps), the rest-state solver of params/pillar.yaml.
 """
 import json
 import os
