@@ -20,7 +20,7 @@ VENV_FLAGS :=
 endif
 STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py setup.cfg | sha1sum | cut -c1-12)
 
-.PHONY: venv test run bench bench-peers tradeoff clean
+.PHONY: venv test run bench bench-peers tradeoff atlas clean
 
 # A rerun reuses the virtualenv; it is rebuilt only when the pins or the package's set-up
 # (setup.py, setup.cfg: its console scripts) change.
@@ -67,10 +67,16 @@ bench: venv
 	$(PY) bench/fig9.py
 	$(PY) bench/tradeoff.py
 	$(PY) bench/live.py
+	$(PY) bench/sweep_scaling.py
 
 # The speed/accuracy table and plot of the README (msg_docs/tradeoff.md, img/tradeoff.png).
 tradeoff: venv
 	$(PY) bench/tradeoff.py
+
+# The fading atlas (msg_docs/atlas.md, img/atlas-*.png): a gamma_i x gamma_o grid of the
+# pillar and the flower at the rest state, one Dask worker per core, cached by content.
+atlas: venv
+	nice -n 10 $(PY) -m asagao_ros.atlas --flower-grid 3x2
 
 # The core's short step against NumPy and Warp, and its IPC contact against IPC Toolkit
 # (bench-only extras, pinned).
