@@ -30,7 +30,7 @@ from rcl_interfaces.msg import ParameterType
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker
 
-from asagao_ros import simulator_node
+from asagao_ros import marker_encoding, simulator_node
 from asagao_ros.core import parameters as table
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -423,7 +423,6 @@ def test_lag_behind_the_plant_clock_on_diagnostics(harness):
 
 def test_pause_step_reset(harness):
     sim, client = harness(scene='pillar', plant_hours_per_second=0.5, long_step_h=0.25)
-    first = client.markers[0]
     client.spin_until(lambda: client.plant_time() > 0.2, 10.0, 'plant time to advance')
 
     # ~/step is refused while running.
@@ -447,15 +446,18 @@ def test_pause_step_reset(harness):
                       5.0, 'the step on /diagnostics')
     assert client.state['state'] == 'paused'
 
-    # Reset: back to the bloom, the mesh equals the first one.
+    # Reset: back to the bloom, the mesh is the bloom's.
     n = len(client.markers)
     response = client.trigger(client.reset)
     assert response.success, response.message
     client.spin_until(lambda: len(client.markers) > n, 5.0, 'the bloom marker')
     assert sim.simulation.plant_time_h == 0.0
-    _, bloom = marker_points(first)
+    # The bloom itself (the first mesh this client received may already be a frame into
+    # the fade: one Newton iteration moves nodes up to 2 mm).
+    bloom = marker_encoding.triangle_list_points(sim.simulation.bloom_positions,
+                                                 sim.simulation.topology.triangles)
     _, again = marker_points(client.markers[-1])
-    np.testing.assert_array_equal(again, bloom)
+    np.testing.assert_array_equal(again, bloom.reshape(-1, 3))
 
     # Resume: plant time runs again, and the fade ends at end_time_h.
     assert client.set(end_time_h=0.3)[0].successful
