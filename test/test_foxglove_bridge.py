@@ -279,6 +279,10 @@ async def _session(url, subprotocol, probe, gamma):
         measured['first_flower_s'] = time.perf_counter() - start
         assert marker.type == 11 and marker.header.frame_id == 'asagao'   # TRIANGLE_LIST
         assert len(marker.points) == 3 * 2500 and len(marker.colors) == 3 * 2500
+        # The bridge subscribed for us; the probe's graph sees it once discovery has run.
+        deadline = time.monotonic() + 10.0
+        while probe.flower_subscribers() < 1 and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
         assert probe.flower_subscribers() >= 1
 
         # gamma_inner through setParameters: the node's value changes.
