@@ -260,17 +260,6 @@ def page(sections, meta):
     return '\n'.join(head + sections)
 
 
-def _cpu_name():
-    try:
-        with open('/proc/cpuinfo', encoding='utf-8') as f:
-            for line in f:
-                if line.startswith('model name'):
-                    return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return 'unknown CPU'
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(prog='python -m asagao_ros.atlas',
                                      description=__doc__.splitlines()[0])
@@ -304,7 +293,7 @@ def main(argv=None):
     command = 'python -m asagao_ros.atlas ' + ' '.join(
         sys.argv[1:] if argv is None else argv)
     meta = {'command': command.strip(), 'date': time.strftime('%Y-%m-%d'),
-            'cpu': _cpu_name(), 'cores': os.cpu_count(), 'load_start': load_start,
+            'cpu': sweep.cpu_name(), 'cores': os.cpu_count(), 'load_start': load_start,
             'load_end': os.getloadavg()[0], 'total_s': time.perf_counter() - start}
     os.makedirs(args.output_dir, exist_ok=True)
     path = os.path.join(args.output_dir, 'atlas.md')

@@ -56,6 +56,18 @@ RESULT_VERSION = 2
 _WARM = set()
 
 
+def cpu_name():
+    """The CPU's model name (from /proc/cpuinfo), or 'unknown CPU'."""
+    try:
+        with open('/proc/cpuinfo', encoding='utf-8') as f:
+            for line in f:
+                if line.startswith('model name'):
+                    return line.split(':', 1)[1].strip()
+    except OSError:
+        pass
+    return 'unknown CPU'
+
+
 def _digest(paths):
     digest = hashlib.sha1()
     for path in paths:

@@ -24,6 +24,8 @@ SCRATCH = os.path.join(REPO, 'build', 'bench-quick')
 if REPO not in sys.path:
     sys.path.insert(0, REPO)
 
+from asagao_ros.sweep import cpu_name  # noqa: E402,F401  (the benches' tables name the CPU)
+
 
 def child_env(ros_domain_id=None, **extra):
     """The environment of a child process running this checkout: PYTHONPATH starts with
@@ -113,18 +115,6 @@ def median_of_repeats(function, repeats):
         value = function()
         walls.append(time.perf_counter() - start)
     return statistics.median(walls), walls, value
-
-
-def cpu_name():
-    """The CPU's model name (from /proc/cpuinfo), or 'unknown CPU'."""
-    try:
-        with open('/proc/cpuinfo', encoding='utf-8') as f:
-            for line in f:
-                if line.startswith('model name'):
-                    return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return 'unknown CPU'
 
 
 def machine_load():
