@@ -120,6 +120,9 @@ class RosProbe:
 
     def parameter(self, name):
         """The node's value of ``name`` now (rclpy's parameter service)."""
+        # A request sent before discovery matched the service is lost (seen once in CI).
+        assert self.params.wait_for_services(timeout_sec=STEP_TIMEOUT_S), \
+            'the parameter services of /asagao were not discovered'
         future = self.params.get_parameters([name])
         self.executor.spin_until_future_complete(future, timeout_sec=STEP_TIMEOUT_S)
         assert future.done(), f'no answer for {name}'
