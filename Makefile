@@ -20,7 +20,7 @@ VENV_FLAGS :=
 endif
 STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py setup.cfg | sha1sum | cut -c1-12)
 
-.PHONY: venv test run bench bench-peers tradeoff atlas clean
+.PHONY: venv test run bench bench-peers tradeoff atlas day-pictures clean
 
 # A rerun reuses the virtualenv; it is rebuilt only when the pins or the package's set-up
 # (setup.py, setup.cfg: its console scripts) change.
@@ -53,8 +53,11 @@ venv: $(WARM)
 test: venv
 	$(PY) -m pytest -q --durations=25 test
 
+# The scene of `make run` (params/day.yaml: the whole day from the bud).
+PARAMS ?= params/flower.yaml
+
 run: venv
-	$(PY) -m asagao_ros.run_all --params-file params/flower.yaml
+	$(PY) -m asagao_ros.run_all --params-file $(PARAMS)
 
 bench: venv
 	$(PY) bench/fade.py --scene flower
@@ -68,10 +71,15 @@ bench: venv
 	$(PY) bench/tradeoff.py
 	$(PY) bench/live.py
 	$(PY) bench/sweep_scaling.py
+	$(PY) bench/day.py
 
 # The speed/accuracy table and plot of the README (msg_docs/tradeoff.md, img/tradeoff.png).
 tradeoff: venv
 	$(PY) bench/tradeoff.py
+
+# The README's picture of the day (bud, opening, full bloom, mid-fade, end).
+day-pictures: venv
+	$(PY) -m asagao_ros.frames --params params/day.yaml --output-dir msg_docs/img/day --hours=-2,-1,0,2.5,5 --montage day.png
 
 # The fading atlas (msg_docs/atlas.md, img/atlas-*.png): a gamma_i x gamma_o grid of the
 # pillar and the flower at the rest state, one Dask worker per core, cached by content.

@@ -29,6 +29,7 @@ def status_values(sim, report, *, state, wall_per_frame_s, realtime_factor,
     return [
         ('state', state),
         ('plant_time_h', f'{sim.plant_time_h:.6g}'),
+        ('phase', sim.phase),
         ('plant_lag_h', f'{lag_h:.6g}'),
         ('gamma_inner', f'{cfg.gamma_inner:.6g}'),
         ('gamma_outer', f'{cfg.gamma_outer:.6g}'),

@@ -355,8 +355,9 @@ def _hours(text):
         hours = [float(part) for part in text.split(',') if part.strip()]
     except ValueError:
         raise argparse.ArgumentTypeError(f'expected comma-separated hours, got {text!r}') from None
-    if not hours or not all(math.isfinite(h) and h >= 0 for h in hours):
-        raise argparse.ArgumentTypeError(f'expected hours >= 0, got {text!r}')
+    # Negative plant times are before full bloom (a day from the bud, start: bud).
+    if not hours or not all(math.isfinite(h) for h in hours):
+        raise argparse.ArgumentTypeError(f'expected finite hours, got {text!r}')
     return hours
 
 
@@ -372,7 +373,8 @@ def build_parser():
                         help='run the fade of this params file here instead of reading one')
     parser.add_argument('--output-dir', '-o', required=True, metavar='DIR')
     parser.add_argument('--hours', type=_hours, metavar='H,H,...',
-                        help='plant times to draw [h] (default: bloom, mid-fade, end)')
+                        help='plant times to draw [h] (default: first, middle, last; '
+                        'before full bloom negative, written --hours=-2,0,5)')
     parser.add_argument('--topic', default=FLOWER_TOPIC, help='Marker topic (default %(default)s)')
     parser.add_argument('--size', type=int, default=640, metavar='PX',
                         help='side of each frame PNG (default %(default)s)')

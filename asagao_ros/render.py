@@ -195,7 +195,7 @@ def _parameter_event(values, stamp):
 class Frame:
     """One published frame: the mesh and the state at one plant time."""
 
-    index: int                 # 0 = the bloom
+    index: int                 # 0 = the start (the bloom, or the bud)
     plant_time_h: float        # [h]
     stamp_ns: int              # ROS time of the frame [ns] (clock.stamp_ns)
     marker: bytes              # CDR of the visualization_msgs/Marker
@@ -214,7 +214,8 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
     """Yield the :class:`Frame` s of the fade of ``sim`` from its bloom to ``end_hours`` [h].
 
     The bloom (the current state, normally plant time 0) first, then one frame per long step
-    of ``sim.config.long_step_h`` (the last one shorter if ``end_hours`` is not a multiple).
+    of ``sim.config.long_step_h`` (the last one shorter if ``end_hours`` is not a multiple;
+    from a bud, ``opening_long_step_h`` until full bloom).
     ``values`` are the node's parameters (frame_id, marker_ns, marker_id, position_m,
     plant_hours_per_second are used). ``max_short_steps`` caps each long step (default the
     core's ``max_short_steps``). ``stop()`` returning True ends the fade early (after the
@@ -226,10 +227,8 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
     on_progress = on_progress or (lambda index, steps: None)
     cfg = sim.config
     rate = float(values['plant_hours_per_second'])
-    step_h = float(cfg.long_step_h)
     cap = int(cfg.max_short_steps if max_short_steps is None else max_short_steps)
     triangles = sim.topology.triangles
-    remaining = _long_step_count(sim.plant_time_h, end_hours, step_h)
     extra_common = [('end_time_h', f'{end_hours:.6g}'),
                     ('plant_hours_per_second', f'{rate:.6g}')]
     index = 0
@@ -248,8 +247,7 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
             report = player.report
             if not player.settled:
                 return      # interrupted inside this long step: no half-relaxed frame
-            remaining -= 1
-        finished = remaining <= 0
+        finished = player.at_end
         stamp = clock.stamp_ns(sim.plant_time_h, start_ns=start_ns, plant_hours_per_second=rate)
         sec, nanosec = _split(stamp)
         marker = encode_marker(
@@ -280,10 +278,17 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
         index += 1
 
 
-def _long_step_count(now_h, end_h, step_h):
-    if end_h <= now_h + 1e-9:
-        return 0
-    return int(math.ceil((end_h - now_h) / step_h - 1e-9))
+def _long_step_count(now_h, end_h, step_h, opening_step_h=None):
+    """Long steps from ``now_h`` to ``end_h`` [h] as the player takes them: of ``step_h``,
+    and before full bloom (plant time 0, where the opening's last one ends) of
+    ``opening_step_h`` [h]."""
+    def count(span_h, each_h):
+        return int(math.ceil(span_h / each_h - 1e-9)) if span_h > 1e-9 else 0
+
+    if now_h < -1e-9:
+        return (count(min(end_h, 0.0) - now_h, opening_step_h or step_h)
+                + count(end_h, step_h))
+    return count(end_h - now_h, step_h)
 
 
 # ----------------------------------------------------------------------------------------
@@ -297,6 +302,7 @@ class RenderSummary:
     output: str
     frames: int
     long_steps: int
+    start_time_h: float        # [h] plant time of the first frame (0 = full bloom)
     plant_time_h: float
     end_hours: float
     bytes: int
@@ -324,7 +330,7 @@ class RenderSummary:
         capped = f', {self.hit_cap_frames} long steps hit the short-step cap' \
             if self.hit_cap_frames else ''
         return (f'{head}wrote {self.output}: {self.frames} frames of the {self.scene} '
-                f'(plant time 0 to {self.plant_time_h:.6g} h), {size}, '
+                f'(plant time {self.start_time_h:.6g} to {self.plant_time_h:.6g} h), {size}, '
                 f'{self.wall_s:.2f} s wall ({self.build_s:.2f} s scene build), '
                 f'{self.frames_per_s:.2f} frames/s{capped}')
 
@@ -405,10 +411,12 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
 
     sim = Simulation(cfg)
     build_s = time.perf_counter() - wall_begin
-    total_steps = _long_step_count(0.0, end_hours, cfg.long_step_h)
+    start_h = sim.plant_time_h      # 0 at the bloom, -bloom_duration_h at a bud
+    total_steps = _long_step_count(start_h, end_hours, cfg.long_step_h,
+                                   cfg.opening_long_step_h)
     bar = _Progress(progress_stream, total_steps, end_hours, progress_stream is not None)
     frames = short_steps = capped = 0
-    plant_h = 0.0
+    plant_h = start_h
     writer = recording.Ros2McapWriter(path, chunk_size=chunk_size)
     try:
         channels = {topic: writer.add_topic(topic, type_name, qos=qos)
@@ -419,7 +427,7 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
         writer.write(channels[PARAMETER_EVENTS_TOPIC],
                      cdr[PARAMETER_EVENTS_TOPIC].serialize(event),
                      log_time_ns=start_ns, publish_time_ns=start_ns)
-        bar.show(0, 0.0, 'bloom')
+        bar.show(0, start_h, cfg.start)
 
         def on_progress(index, steps):
             bar.show(index - 1, plant_h, f'{steps} short steps')
@@ -450,7 +458,7 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
     wall = time.perf_counter() - wall_begin
     return RenderSummary(
         output=os.fspath(output), frames=frames, long_steps=max(0, frames - 1),
-        plant_time_h=plant_h, end_hours=end_hours, bytes=size, wall_s=wall, build_s=build_s,
+        start_time_h=start_h, plant_time_h=plant_h, end_hours=end_hours, bytes=size, wall_s=wall, build_s=build_s,
         fade_s=wall - build_s, short_steps=short_steps, hit_cap_frames=capped,
         interrupted=interrupted, scene=cfg.scene)
 

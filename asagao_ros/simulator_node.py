@@ -124,8 +124,9 @@ class AsagaoSimulator(Node):
         self.get_logger().info(
             f'{cfg.scene}: {topo.node_count} nodes, {topo.triangles.shape[0]} triangles; '
             f'{self._flower_pub.topic_name} in frame \'{self._values["frame_id"]}\' at '
-            f'{self._values["publish_rate_hz"]:g} Hz; the {self._values["end_time_h"]:g} h '
-            f'fade plays in {self._values["end_time_h"] / self._values["plant_hours_per_second"]:.0f} s'
+            f'{self._values["publish_rate_hz"]:g} Hz; plant time {self._sim.plant_time_h:g} '
+            f'to {self._values["end_time_h"]:g} h plays in '
+            f'{(self._values["end_time_h"] - self._sim.plant_time_h) / self._values["plant_hours_per_second"]:.3g} s'
             + (' (paused)' if self._paused else ''))
         self._publish_frame()
 
@@ -284,10 +285,10 @@ class AsagaoSimulator(Node):
                 return response
             self._sim, self._built = sim, cfg
             self._stable_gammas = [(cfg.gamma_inner, cfg.gamma_outer)]
-            response.message = f'back to the bloom, rebuilt with the new {", ".join(pending)}'
+            response.message = f'back to the {cfg.start}, rebuilt with the new {", ".join(pending)}'
         else:
             self._sim.reset()
-            response.message = 'back to the bloom'
+            response.message = f'back to the {self._sim.config.start}'
         self._clear_run_state()
         self._last_tick_ns = self.get_clock().now().nanoseconds
         self._publish_frame()
@@ -323,7 +324,7 @@ class AsagaoSimulator(Node):
             response.success = False
             response.message = 'refused: the model diverged; call ~/reset'
             return response
-        hours = self._values['long_step_h']
+        hours = self._sim.default_long_step_h()
         before = self._sim.plant_time_h
         self._work(lambda: self._player.advance(hours))
         self._publish_frame()

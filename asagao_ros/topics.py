@@ -21,7 +21,7 @@ DIAGNOSTICS = '/diagnostics'
 #: rcl_interfaces/msg/ParameterEvent, as rclpy publishes every accepted change.
 PARAMETER_EVENTS = '/parameter_events'
 
-#: std_srvs/srv/Trigger: back to the bloom.
+#: std_srvs/srv/Trigger: back to the start (the bloom, or the bud with start: bud).
 RESET = '~/reset'
 #: std_srvs/srv/SetBool: data true pauses plant time, false resumes it.
 PAUSE = '~/pause'

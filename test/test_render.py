@@ -421,3 +421,29 @@ def test_foxglove_layout(pillar):
     # Every panel in the mosaic has a config, and every config is placed.
     placed = set(re.findall(r'"([\w ]+![\w-]+)"', json.dumps(layout['layout'])))
     assert placed == set(configs)
+
+
+def test_a_day_from_the_bud_renders_the_opening_then_the_fade(tmp_path):
+    """start: bud: the first frame is the bud at plant time -bloom_duration_h, the opening
+    in opening_long_step_h, full bloom at 0, then the fade in long_step_h; stamps follow
+    plant time (the bud's before the bloom's START_NS)."""
+    path = str(tmp_path / 'day.mcap')
+    overrides = dict(render.load_params(PILLAR_PARAMS), start='bud', bloom_duration_h=0.5)
+    summary = render.render(path, overrides=overrides, end_hours=1.0,
+                            max_short_steps=PILLAR_CAP, start_ns=START_NS)
+    assert summary.start_time_h == -0.5 and summary.plant_time_h == 1.0
+    assert 'plant time -0.5 to 1 h' in summary.text()
+    _, _, _, messages = _read(path)
+    from diagnostic_msgs.msg import DiagnosticArray
+    states = [_status(deserialize_message(m.data, DiagnosticArray))
+              for _, c, m in messages if c.topic == '/diagnostics']
+    plant = [float(s['plant_time_h']) for s in states]
+    assert plant == pytest.approx([-0.5, -0.375, -0.25, -0.125, 0.0, 0.5, 1.0])
+    assert summary.frames == len(plant)
+    assert [s['phase'] for s in states] == ['opening'] * 4 + ['fading'] * 3
+    assert [s['state'] for s in states][-1] == 'finished'
+    markers = [m.log_time for _, c, m in messages if c.topic == '/asagao/flower']
+    assert markers == [clock.stamp_ns(h, start_ns=START_NS,
+                                      plant_hours_per_second=overrides['plant_hours_per_second'])
+                       for h in plant]
+    assert markers[0] < START_NS == markers[4]

@@ -466,6 +466,38 @@ def test_pause_step_reset(harness):
     assert client.plant_time() == pytest.approx(0.3)
 
 
+def test_start_bud_set_through_the_parameter_service_plays_the_day_after_reset(harness):
+    """ros2 param set start bud, then ~/reset: plant time starts at the closed bud, the
+    diagnostics show the opening, then full bloom and the fade, to end_time_h."""
+    sim, client = harness(scene='pillar', start_paused=True, plant_hours_per_second=1.0,
+                          max_short_steps_per_frame=50, end_time_h=0.5)
+    assert sim.simulation.plant_time_h == 0.0
+    for result in client.set(start='bud', bloom_duration_h=0.5):
+        assert result.successful, result.reason
+    client.spin_until(lambda: 'start' in client.state.get('pending_on_reset', ''), 5.0,
+                      'start pending')
+    response = client.trigger(client.reset, timeout=START_TIMEOUT_S)   # rebuilds the scene
+    assert response.success and 'start' in response.message, response.message
+    client.spin_until(lambda: client.state.get('phase') == 'opening', 5.0, 'the bud')
+    assert client.plant_time() == pytest.approx(-0.5)
+    bud_marker, _ = marker_points(client.markers[-1])
+    n = len(client.diagnostics)
+    assert client.set_paused(False).success
+    client.spin_until(lambda: client.state.get('state') == 'finished', 30.0, 'finished')
+    assert client.plant_time() == pytest.approx(0.5)
+    seen = client.diagnostics[n:]
+    plant = [float(d['plant_time_h']) for d in seen]
+    assert plant == sorted(plant) and plant[0] < 0.0
+    phases = [d['phase'] for d in seen]
+    assert phases.index('fading') > 0 and 'opening' not in phases[phases.index('fading'):]
+    # The bud is the red-purple end of the colour scale, every vertex alike; the fade
+    # then colours each node by its own wilting.
+    bud = {(c.r, c.g, c.b) for c in bud_marker.colors}
+    assert bud == {tuple(float(v) for v in np.float32(marker_encoding.WILT_PINK))}, bud
+    faded, _ = marker_points(client.markers[-1])
+    assert len({(c.r, c.g, c.b) for c in faded.colors}) > 10
+
+
 def test_solver_switches_to_quasistatic_while_running(harness):
     sim, client = harness(scene='pillar', plant_hours_per_second=0.5, long_step_h=0.25,
                           max_short_steps_per_frame=25)

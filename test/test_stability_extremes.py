@@ -22,8 +22,9 @@ for a longer sweep), fixed seed (derandomized), no shrinking (a failure is repor
 drawn, and the run stays bounded).
 
 The rest-state solver (``solver: newton``) has its own sweep over its knobs (barrier
-distance and stiffness, cell-volume activation and stiffness, tolerance) and the physics
-(spring constants, mass, gravity, gamma_i 0.3-0.95, D): two capped long steps, the second
+distance and stiffness, cell-volume activation and stiffness, tolerance), the physics
+(spring constants, mass, gravity, gamma_i 0.3-0.95, D) and the start (the bloom, or the bud
+with the opening's duration and long step over their ranges): two capped long steps, the second
 after the fastest gamma change, must end with 0 exact crossings and 0 inverted cells,
 converged or not (``EXAMPLES // 10`` draws, about 15 s).
 
@@ -197,6 +198,11 @@ NEWTON_SETS = st.fixed_dictionaries({
     'barrier_stiffness': log_uniform('barrier_stiffness'),
     'cell_volume_activation': log_uniform('cell_volume_activation'),
     'cell_volume_stiffness_pa': log_uniform('cell_volume_stiffness_pa'),
+    # Half the draws start at the bud: the long steps open it (or, for a short opening,
+    # cross into the fade), the gamma change comes while it opens.
+    'start': st.sampled_from(('bloom', 'bud')),
+    'bloom_duration_h': log_uniform('bloom_duration_h'),
+    'opening_long_step_h': log_uniform('opening_long_step_h'),
 })
 
 

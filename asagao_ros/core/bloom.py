@@ -7,6 +7,7 @@ bends it outward (Fig. 3). The paper does not give that contraction; here it is
 the layers take half), so the base stays a near-cylindrical tube and the rim flares, as a
 morning glory does. Five bent pillars are placed radially around a base circle of radius R
 (Fig. 4a) and membranes are spanned between them along the circle (Fig. 4b), stress-free.
+The same assembly of upright pillars is the closed bud (:mod:`.opening`).
 
 Local pillar frame: x radial (outward), y tangential (counter-clockwise), z the flower axis.
 """
@@ -89,3 +90,32 @@ def span_membrane(left, right, columns):
         out[j, :, 1] = r * np.sin(a)
         out[j, :, 2] = (1 - u) * left[:, 2] + u * right[:, 2]
     return out
+
+
+def assemble_flower(pillar_local, *, node_count, sections, pillar_count, membrane_columns,
+                    base_radius_m):
+    """Node positions [node_count, 3] m of a flower: ``pillar_local`` (one pillar's
+    [4(D+1), 3] positions in its frame) placed radially ``pillar_count`` times around the
+    base circle of radius ``base_radius_m``, and the membranes' own nodes spanned between
+    neighbouring pillars (:func:`span_membrane`), in the node order of
+    :func:`asagao_ros.core.topology.flower_topology`."""
+    D, P, M = sections, pillar_count, membrane_columns
+    n_pillar = 4 * (D + 1)
+    x = np.zeros((node_count, 3))
+    for p in range(P):
+        x[p * n_pillar:(p + 1) * n_pillar] = place_radially(pillar_local, 2 * math.pi * p / P,
+                                                            base_radius_m)
+    base = P * n_pillar
+    per_membrane = 2 * M * (D + 1)
+    for m in range(P):
+        left = m * n_pillar
+        right = ((m + 1) % P) * n_pillar
+        for layer in (0, 1):
+            # Plus side of pillar m: corners (1, layer) -> index 1 + 2 layer.
+            edge_l = x[left + (1 + 2 * layer) * (D + 1): left + (2 + 2 * layer) * (D + 1)]
+            edge_r = x[right + (2 * layer) * (D + 1): right + (1 + 2 * layer) * (D + 1)]
+            own = span_membrane(edge_l, edge_r, M)
+            for j in range(M):
+                start = base + m * per_membrane + (2 * j + layer) * (D + 1)
+                x[start:start + D + 1] = own[j]
+    return x

@@ -140,7 +140,7 @@ class Garden:
         self.flowers[k].set_gammas(gamma_inner=gamma_inner, gamma_outer=gamma_outer)
 
     def reset(self):
-        """Every flower back to the bloom."""
+        """Every flower back to its start (the bloom, or the bud)."""
         for flower in self.flowers:
             flower.reset()
 

@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass
 
 from .clock import DEFAULT_PLANT_HOURS_PER_SECOND
+from .opening import START_STATES
 from .simulation import COLLISION_SCOPES, SCENES, SOLVERS, SimConfig
 
 DOUBLE, INTEGER, BOOL, STRING, DOUBLE_ARRAY = 'double', 'integer', 'bool', 'string', 'double[]'
@@ -163,6 +164,16 @@ PARAMETERS = (
          (-100.0, -0.01, 0.0)),
     _cfg('between_weight', '', 'Weight w of the inner layer for springs between the '
          'layers: f = w f_i + (1 - w) f_o', RESET, (0.0, 1.0, 0.0)),
+    # --- the opening (reset) -----------------------------------------------------------
+    _cfg('start', '', 'Where plant time starts: the bloom (plant time 0, the paper) or the '
+         'closed bud of upright pillars (plant time -bloom_duration_h), which opens to the '
+         'bloom through the same solver and contact before the fade', RESET,
+         choices=START_STATES),
+    _cfg('bloom_duration_h', 'h', 'Plant time the bud takes to open to full bloom (with '
+         'start: bud)', RESET, (0.01, 100.0, 0.0)),
+    _cfg('opening_long_step_h', 'h', 'Plant time of one long step while the bud opens (the '
+         'rest lengths change faster than in the fade, and a solve from the last rest state '
+         'converges in fewer iterations over smaller steps)', LIVE, (0.001, 10.0, 0.0)),
     # --- dynamics and numerics --------------------------------------------------------
     _cfg('gravity_mps2', 'm/s^2', 'Gravity g along -z', RESET, (0.0, 100.0, 0.0)),
     _cfg('alpha', '', 'Viscosity factor: node damping c = alpha sqrt(k_max m)', RESET,

@@ -5,8 +5,9 @@ wall-clock budget, so the sequence of states a player goes through depends only 
 configuration and on how many working frames it has run:
 
 * plant time advances in whole long steps of ``long_step_h`` (the config's, read at each
-  advance, so a live change applies from the next long step), the last one shortened to
-  end exactly at ``end_time_h``;
+  advance, so a live change applies from the next long step; from a bud,
+  ``opening_long_step_h`` until full bloom, the opening's last one ending there), the last
+  one shortened to end exactly at ``end_time_h``;
 * a long step is relaxed in slices of ``steps_per_frame`` over as many frames as it needs
   (``Simulation.long_step(0.0, ...)`` continues a capped long step), until the core says
   it settled (or stalled), or ``max_short_steps`` of it have run;
@@ -107,8 +108,8 @@ class Player:
     def _next_step_h(self):
         if self.at_end:
             return None
-        step_h = float(self.sim.config.long_step_h)
-        hours = min(step_h, self.end_time_h - self.reached_h)
+        # long_step_h, or the opening's (which ends at full bloom, where the fade begins).
+        hours = min(self.sim.default_long_step_h(), self.end_time_h - self.reached_h)
         # The long step starts as soon as the clock has entered it, so a change shows at
         # once rather than one long step of clock time later.
         if self.target_h <= self.reached_h + TIME_EPS_H:

@@ -2,7 +2,9 @@
 
 ``Simulation(SimConfig(...))`` builds the scene at full bloom; ``long_step()`` advances
 plant time by one long step (0.5 h by default), contracts the rest lengths to f(t) and
-runs short steps until the model is stable. Arrays in, arrays out; no ROS here.
+runs short steps until the model is stable. With ``start='bud'`` plant time starts at the
+closed bud, ``-bloom_duration_h``, and the long steps before full bloom open it
+(:mod:`.opening`). Arrays in, arrays out; no ROS here.
 """
 import dataclasses
 import hashlib
@@ -15,10 +17,12 @@ import numpy as np
 
 from . import audit, newton, quasistatic
 from . import topology as topo
-from .bloom import (bloom_rest_factors, place_radially, span_membrane,
+from .bloom import (assemble_flower, bloom_rest_factors, place_radially,
                     upright_pillar_positions)
 from .collision import interior_cross_sections
 from .kernels import integrator_coefficients, spring_energy, spring_forces
+from .opening import (START_STATES, opening_colour_level, opening_progress,
+                      opening_rest_lengths)
 from .penetration import count_embedded_nodes
 from .relaxation import (SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST, STAT_BASE_CONTACTS,
                          STAT_CONTACTS, STAT_CROSSINGS, STAT_LAST_MOVE, STAT_REBUILDS,
@@ -37,6 +41,8 @@ SOLVERS = ('dynamics', 'newton', 'quasistatic')
 # No node moves farther in one Newton iteration [m]: a tenth of the flower's smallest
 # cell dimension at the tip, so a step through soft bending modes cannot fling a node.
 NEWTON_MAX_MOVE_M = 2e-3
+# Plant times this close to full bloom are full bloom [h] (sums of long steps are not exact).
+OPENING_EPS_H = 1e-9
 COLLISION_SCOPES = {'none': SCOPE_NONE, 'tips_first': SCOPE_TIPS_FIRST, 'all': SCOPE_ALL}
 
 
@@ -89,6 +95,9 @@ class SimConfig:
     barrier_stiffness: float = 100.0     # kappa [N/m] of the contact barrier
     cell_volume_activation: float = 0.1  # a tet below this fraction of its bloom volume resists
     cell_volume_stiffness_pa: float = 1e6  # [Pa] of that resistance
+    start: str = 'bloom'                 # 'bud': plant time starts at the closed bud
+    bloom_duration_h: float = 2.0        # the bud opens over this before full bloom [h]
+    opening_long_step_h: float = 0.125   # long step while it opens [h]
 
     def replace(self, **changes):
         """A copy with ``changes`` applied."""
@@ -144,6 +153,8 @@ def validate_config(cfg):
         raise ValueError(f"scene must be one of {SCENES}, got {cfg.scene!r}")
     if cfg.solver not in SOLVERS:
         raise ValueError(f'solver must be one of {SOLVERS}, got {cfg.solver!r}')
+    if cfg.start not in START_STATES:
+        raise ValueError(f'start must be one of {START_STATES}, got {cfg.start!r}')
     if cfg.collision_scope not in COLLISION_SCOPES:
         raise ValueError(f'collision_scope must be one of {tuple(COLLISION_SCOPES)}, '
                          f'got {cfg.collision_scope!r}')
@@ -152,7 +163,8 @@ def validate_config(cfg):
                 'k_pillar_across', 'k_pillar_diagonal', 'k_membrane_along',
                 'k_membrane_across', 'k_membrane_diagonal', 'fade_duration_h', 'alpha',
                 'tau_s', 'delta_x_m', 'long_step_h', 'contact_margin_m',
-                'residual_tolerance_n', 'barrier_distance_m')
+                'residual_tolerance_n', 'barrier_distance_m', 'bloom_duration_h',
+                'opening_long_step_h')
     for name in positive:
         value = getattr(cfg, name)
         if not (math.isfinite(value) and value > 0):
@@ -225,10 +237,12 @@ class Simulation:
         # _build_bloom checked the configured limit already (tau_max_s).
         self._stable_limits.add((cfg.gamma_inner, cfg.gamma_outer, cfg.between_weight))
         self.cell_tet_signs = audit.cell_tet_signs(self.bloom_positions, t.cells)
-        self.rest_problem = newton.build_problem(
+        rest_problem = newton.build_problem(
             free_mask=~self.fixed_mask, spring_i=self.spring_i[self._active],
             spring_j=self.spring_j[self._active], triangles=t.triangles, cells=t.cells,
             cell_tets=audit.CELL_TETS, reference_positions=self.bloom_positions)
+        self._fading_moves = _Moves(self.fixed_mask, self.free_nodes, self._active,
+                                    rest_problem)
         self.reset()
 
     # ----- construction -------------------------------------------------------------
@@ -255,41 +269,30 @@ class Simulation:
         pillar_sim = _PillarBloom(self, pillar_topology, upright)
         bent = pillar_sim.relax()
         self.pillar_bloom_tau_max = pillar_sim.tau_max
-        n_pillar = 4 * (D + 1)
-        x = np.zeros((t.node_count, 3))
-        rest = np.zeros(t.spring_count)
+        idx = t.spring_indices
         if cfg.scene == 'pillar':
-            x[:] = place_radially(bent, 0.0, cfg.base_radius_m)
-            rest[:] = pillar_sim.rest
+            x = place_radially(bent, 0.0, cfg.base_radius_m)
+            bud = place_radially(upright, 0.0, cfg.base_radius_m)
+            rest = pillar_sim.rest.copy()
         else:
-            P, M = cfg.pillar_count, cfg.membrane_columns
-            upright_all = np.zeros_like(x)
-            for p in range(P):
-                angle = 2 * math.pi * p / P
-                x[p * n_pillar:(p + 1) * n_pillar] = place_radially(bent, angle, cfg.base_radius_m)
-                upright_all[p * n_pillar:(p + 1) * n_pillar] = place_radially(
-                    upright, angle, cfg.base_radius_m)
-            base = P * n_pillar
-            per_membrane = 2 * M * (D + 1)
-            for m in range(P):
-                left = m * n_pillar
-                right = ((m + 1) % P) * n_pillar
-                for layer in (0, 1):
-                    # Plus side of pillar m: corners (1, layer) -> index 1 + 2 layer.
-                    edge_l = x[left + (1 + 2 * layer) * (D + 1): left + (2 + 2 * layer) * (D + 1)]
-                    edge_r = x[right + (2 * layer) * (D + 1): right + (1 + 2 * layer) * (D + 1)]
-                    own = span_membrane(edge_l, edge_r, M)
-                    for j in range(M):
-                        start = base + m * per_membrane + (2 * j + layer) * (D + 1)
-                        x[start:start + D + 1] = own[j]
+            def assemble(pillar_local):
+                return assemble_flower(pillar_local, node_count=t.node_count, sections=D,
+                                       pillar_count=cfg.pillar_count,
+                                       membrane_columns=cfg.membrane_columns,
+                                       base_radius_m=cfg.base_radius_m)
+            x = assemble(bent)
+            bud = assemble(upright)
+            # Membranes are stress-free as spanned; pillars keep their bent rest lengths.
             pillar_springs = t.spring_part == topo.PILLAR
-            idx = t.spring_indices
-            rest[:] = np.linalg.norm(x[idx[:, 0]] - x[idx[:, 1]], axis=1)
-            up_len = np.linalg.norm(upright_all[idx[:, 0]] - upright_all[idx[:, 1]], axis=1)
+            rest = np.linalg.norm(x[idx[:, 0]] - x[idx[:, 1]], axis=1)
+            up_len = np.linalg.norm(bud[idx[:, 0]] - bud[idx[:, 1]], axis=1)
             factors = bloom_rest_factors(t, pillar_springs,
                                          outer_contraction=cfg.bloom_outer_contraction,
                                          profile_exponent=cfg.bloom_profile_exponent)
             rest[pillar_springs] = up_len[pillar_springs] * factors
+        # The bud (:mod:`.opening`): the upright assembly, every spring at its own length.
+        self.bud_assembly = bud
+        self.spring_bud_rest = np.linalg.norm(bud[idx[:, 0]] - bud[idx[:, 1]], axis=1)
         self.spring_bloom_rest = rest
         # The assembled flower settles under gravity with the bloom rest lengths: that
         # resting state is the bloom, t = 0 of the fade.
@@ -300,6 +303,8 @@ class Simulation:
         active = ~(self.fixed_mask[self.spring_i] & self.fixed_mask[self.spring_j])
         self._active = np.flatnonzero(active)
         self._bloom_free = np.flatnonzero(t.node_section != 0).astype(np.int32)
+        self._opening_moves = None     # what moves while the bud opens (built when needed)
+        self._bud_positions = None     # the bud at rest (computed when needed)
         self.tau_max_s = self._check_tau(x, rest * self._limit_factors(rest.shape[0]),
                                          ~self.fixed_mask, 'this scene over the whole fade')
         v = np.zeros_like(x)
@@ -321,23 +326,91 @@ class Simulation:
 
     # ----- state ------------------------------------------------------------------
     def reset(self):
-        """Back to the bloom at plant time 0 with the configured gammas."""
+        """Back to the start with the configured gammas: the bloom at plant time 0, or
+        with ``start='bud'`` the closed bud at plant time -``bloom_duration_h``."""
         cfg = self.config
-        self.positions = self.bloom_positions.copy()
-        self.velocities = np.zeros_like(self.positions)
-        self.plant_time_h = 0.0
+        self.velocities = np.zeros_like(self.bloom_positions)
         self.schedule = WiltSchedule(cfg.gamma_inner, cfg.gamma_outer,
                                      fade_duration_h=cfg.fade_duration_h,
                                      decay_rate_a=cfg.decay_rate_a,
                                      between_weight=cfg.between_weight)
-        self.spring_rest = self.spring_bloom_rest.copy()
         self._collision_state = np.zeros(1, dtype=np.int64)
         self.contact_flags = np.zeros(self.topology.node_count, dtype=np.int8)
         self._newton_carry = (None, 0.0)   # Newton's candidate lists and shift
+        if cfg.start == 'bud':
+            self._move(self._opening())
+            self.positions = self._bud_at_rest().copy()
+            self.plant_time_h = -float(cfg.bloom_duration_h)
+            self.spring_rest = self.spring_bud_rest.copy()
+        else:
+            self._move(self._fading_moves)
+            self.positions = self.bloom_positions.copy()
+            self.plant_time_h = 0.0
+            self.spring_rest = self.spring_bloom_rest.copy()
+
+    # ----- the opening (start='bud') ----------------------------------------------
+    @property
+    def phase(self):
+        """'opening' before full bloom (plant time < 0), 'fading' from it on."""
+        return 'opening' if self.plant_time_h < -OPENING_EPS_H else 'fading'
+
+    def opening_progress(self):
+        """How far the flower has opened, g [0, 1] (:func:`opening.opening_progress`)."""
+        return opening_progress(self.plant_time_h, self.config.bloom_duration_h)
+
+    def default_long_step_h(self):
+        """Plant time [h] of the next long step: ``long_step_h``, or while the bud opens
+        ``opening_long_step_h``, ending at full bloom at the latest. The opening changes
+        rest lengths faster than the fade, and Newton needs the smaller steps there: the
+        flower's middle 0.5 h of it took 107 iterations in one long step, 24 in four."""
+        cfg = self.config
+        if self.plant_time_h < -OPENING_EPS_H:
+            return min(float(cfg.opening_long_step_h), -self.plant_time_h)
+        return float(cfg.long_step_h)
+
+    def _opening(self):
+        """What moves while the bud opens: all but the base, every spring (the lower half
+        flares as it opens); cell volumes measured at the bud."""
+        if self._opening_moves is None:
+            t = self.topology
+            fixed = t.node_section == 0
+            every = np.arange(t.spring_count)
+            problem = newton.build_problem(
+                free_mask=~fixed, spring_i=self.spring_i, spring_j=self.spring_j,
+                triangles=t.triangles, cells=t.cells, cell_tets=audit.CELL_TETS,
+                reference_positions=self.bud_assembly)
+            self._opening_moves = _Moves(fixed, self._bloom_free, every, problem)
+        return self._opening_moves
+
+    def _bud_at_rest(self):
+        """The bud settled under gravity at its own rest lengths (Newton, the configured
+        residual and iteration cap, like a long step), computed once per scene."""
+        if self._bud_positions is None:
+            moves = self._opening()
+            x = self.bud_assembly.copy()
+            newton.solve_rest_state(
+                x, moves.rest_problem, self.spring_i, self.spring_j, self.spring_k,
+                self.spring_bud_rest, self.gravity_force,
+                residual_tolerance_n=self.config.residual_tolerance_n,
+                max_iterations=self.config.max_short_steps, **self._newton_options())
+            self._bud_positions = x
+        return self._bud_positions
+
+    def _move(self, moves):
+        """Make ``moves`` (the opening's or the fade's) the nodes and springs solved."""
+        if getattr(self, '_moves', None) is not moves:
+            self._moves = moves
+            self.fixed_mask = moves.fixed_mask
+            self.free_nodes = moves.free_nodes
+            self._active = moves.active
+            self.rest_problem = moves.rest_problem
+            self._newton_carry = (None, 0.0)   # its candidate lists were for other nodes
+            self._collision_state = np.zeros(1, dtype=np.int64)
 
     def contraction(self):
-        """Current (f_inner, f_outer, f_between) rest-length factors [-]."""
-        return self.schedule.factors(self.plant_time_h)
+        """Current (f_inner, f_outer, f_between) rest-length factors [-] of the fade
+        (1 until full bloom)."""
+        return self.schedule.factors(max(self.plant_time_h, 0.0))
 
     def set_gammas(self, *, gamma_inner=None, gamma_outer=None):
         """Change the contraction limits now; rest lengths continue without a jump.
@@ -363,10 +436,15 @@ class Simulation:
         except ValueError:
             self.config = old
             raise
-        self.schedule.set_gammas(self.plant_time_h, gamma_inner=gamma_inner,
+        # Before full bloom the fade has not begun: its curve starts at 0 either way.
+        self.schedule.set_gammas(max(self.plant_time_h, 0.0), gamma_inner=gamma_inner,
                                  gamma_outer=gamma_outer)
 
     def _update_rest_lengths(self):
+        if self.plant_time_h < 0.0:
+            opening_rest_lengths(self.spring_bud_rest, self.spring_bloom_rest,
+                                 self.opening_progress(), out=self.spring_rest)
+            return
         fi, fo, fb = self.contraction()
         factor = np.where(self.topology.spring_layer == topo.INNER, fi,
                           np.where(self.topology.spring_layer == topo.OUTER, fo, fb))
@@ -406,10 +484,14 @@ class Simulation:
         Returns a :class:`LongStepReport`. A non-finite state raises FloatingPointError.
         """
         cfg = self.config
-        dt = cfg.long_step_h if hours is None else float(hours)
+        dt = self.default_long_step_h() if hours is None else float(hours)
         if dt < 0:
             raise ValueError(f'a long step cannot go back in time (hours = {dt})')
         self.plant_time_h += dt
+        # A long step that ends at full bloom still opens (the lower half comes to the
+        # bloom's rest); the fade holds the lower half where the opening left it.
+        opening = cfg.start == 'bud' and self.plant_time_h <= OPENING_EPS_H
+        self._move(self._opening() if opening else self._fading_moves)
         self._update_rest_lengths()
         if cfg.solver == 'newton':
             return self.solve_rest_newton(max_iterations=max_short_steps,
@@ -417,6 +499,14 @@ class Simulation:
         if cfg.solver == 'quasistatic':
             return self.solve_rest(max_iterations=max_short_steps)
         return self.relax(max_short_steps=max_short_steps)
+
+    def _newton_options(self):
+        """The contact and cell-volume settings of every Newton solve."""
+        cfg = self.config
+        return dict(d_hat_m=cfg.barrier_distance_m, barrier_stiffness=cfg.barrier_stiffness,
+                    volume_activation=cfg.cell_volume_activation,
+                    volume_stiffness_pa=cfg.cell_volume_stiffness_pa,
+                    max_move_m=NEWTON_MAX_MOVE_M)
 
     def solve_rest_newton(self, *, max_iterations=None, residual_tolerance_n=None,
                           record_energy=False, continuing=False):
@@ -438,11 +528,8 @@ class Simulation:
         report = newton.solve_rest_state(
             self.positions, self.rest_problem, self.spring_i[active], self.spring_j[active],
             self.spring_k[active], self.spring_rest[active], self.gravity_force,
-            residual_tolerance_n=tol, max_iterations=cap, d_hat_m=cfg.barrier_distance_m,
-            barrier_stiffness=cfg.barrier_stiffness,
-            volume_activation=cfg.cell_volume_activation,
-            volume_stiffness_pa=cfg.cell_volume_stiffness_pa, max_move_m=NEWTON_MAX_MOVE_M,
-            record_energy=record_energy, lists=lists, mu=mu)
+            residual_tolerance_n=tol, max_iterations=cap, record_energy=record_energy,
+            lists=lists, mu=mu, **self._newton_options())
         self._newton_carry = (report.lists, report.mu)
         self.velocities[:] = 0.0
         self.contact_flags = np.zeros(self.topology.node_count, dtype=np.int8)
@@ -526,7 +613,11 @@ class Simulation:
 
     def node_wilt(self):
         """Per-node fading [0, 1]: mean shortening of the node's springs since the bloom,
-        relative to the mean limit contraction (gamma_inner + gamma_outer) / 2."""
+        relative to the mean limit contraction (gamma_inner + gamma_outer) / 2. Before
+        full bloom, every node's level is the bud's colour (:func:`opening_colour_level`)."""
+        if self.plant_time_h < 0.0:
+            return np.full(self.topology.node_count,
+                           opening_colour_level(self.opening_progress()))
         idx = self.topology.spring_indices
         x = self.positions
         now = np.linalg.norm(x[idx[:, 0]] - x[idx[:, 1]], axis=1)
@@ -563,6 +654,18 @@ class Simulation:
         pillars = self.config.pillar_count if self.config.scene == 'flower' else 1
         return audit.pillar_curls_deg(self.positions, self.bloom_positions, self.topology,
                                       pillars)
+
+
+@dataclass
+class _Moves:
+    """What a long step solves: the fixed nodes (``fixed_mask`` [node_count] bool), the
+    free ones (``free_nodes`` int32), the springs that act (``active`` indices) and the
+    Newton problem over them. The fade's and the opening's differ (:meth:`Simulation._move`)."""
+
+    fixed_mask: np.ndarray
+    free_nodes: np.ndarray
+    active: np.ndarray
+    rest_problem: object
 
 
 class _PillarBloom:

@@ -1,0 +1,59 @@
+# The whole day (the paper's future work): the flower of params/flower.yaml from the closed
+# bud (upright pillars, plant time -2 h) through its opening to full bloom (plant time 0),
+# then the fade to 5 h, every long step solved to rest (newton) with the same contact and
+# cell barriers. Measured by bench/day.py (msg_docs/measurements.md#the-day).
+# Every key is a parameter of asagao_sim (msg_docs/asagao_sim.md); floats keep a decimal point.
+/**:
+  ros__parameters:
+    # Scene and resolution (read-only: set here, before the node starts)
+    scene: 'flower'
+    sections: 20
+    membrane_columns: 3
+    pillar_count: 5
+    # Geometry and mass (paper Table 1-2; read-only)
+    pillar_height_m: 0.06
+    base_radius_m: 0.005
+    width_base_m: 0.004
+    width_tip_m: 0.002
+    thickness_base_m: 0.003
+    thickness_tip_m: 0.002
+    node_mass_kg: 5.0e-06
+    # Spring constants [N/m] (paper Table 2; read-only)
+    k_pillar_along: 500.0
+    k_pillar_across: 300.0
+    k_pillar_diagonal: 200.0
+    k_membrane_along: 3.0
+    k_membrane_across: 3.0
+    k_membrane_diagonal: 3.0
+    # Bloom shape (not in the paper; read-only)
+    bloom_outer_contraction: 0.12
+    bloom_profile_exponent: 1.0
+    # The day: plant time starts at the closed bud, -bloom_duration_h (applied on ~/reset)
+    start: 'bud'
+    bloom_duration_h: 2.0
+    # Wilting: gammas change while running, the schedule on ~/reset
+    gamma_inner: 0.7
+    gamma_outer: 0.05
+    fade_duration_h: 5.0
+    decay_rate_a: -5.0
+    between_weight: 0.5
+    # Dynamics and numerics (paper Table 3; tau_s below the paper's 1 ms, which is unstable in SI units)
+    gravity_mps2: 9.8
+    alpha: 20.0
+    tau_s: 0.0004
+    delta_x_m: 1.0e-06
+    long_step_h: 0.5
+    max_short_steps: 2000
+    # Node: frame, publishing and the time mapping (the 7 h day in 60 s)
+    frame_id: 'asagao'
+    publish_rate_hz: 10.0
+    plant_hours_per_second: 0.11666666666666667
+    end_time_h: 5.0
+    max_short_steps_per_frame: 1
+    # The rest-state solver (Newton) and its contact and cell barriers
+    solver: 'newton'
+    residual_tolerance_n: 1.0e-06
+    barrier_distance_m: 0.0001
+    barrier_stiffness: 100.0
+    cell_volume_activation: 0.1
+    cell_volume_stiffness_pa: 1000000.0
