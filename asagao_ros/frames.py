@@ -309,10 +309,13 @@ def _save_png(fig, path, *, palette):
 
 
 def _label(frame):
-    """'bloom, plant time 0 h' for the bloom, else 'plant time H h'."""
+    """'bloom, plant time 0 h' for the bloom, 'opening, plant time -1 h' before it (a day
+    from the bud), else 'plant time H h'."""
     h = frame.plant_time_h
     if h is None:
         return None
+    if h < -1e-9:
+        return f'opening, plant time {h:.1f} h'
     return f'bloom, plant time {h:.1f} h' if h < 1e-9 else f'plant time {h:.1f} h'
 
 

@@ -8,8 +8,9 @@ every other parameter the scene's defaults (the rest-state solver). The two are
 interleaved, so a busy machine slows both alike; the result is the ratio of the medians
 (issue target: the day under twice the fade), the medians, the opening's share and its
 Newton iterations, and the audit of every long step of the day (exact self-intersections
-and inverted cells, both must be 0) with the flower radius through the opening (it must
-grow) and the distance of full bloom from the cached bloom. ``--quick``: the pillar,
+and inverted cells, both must be 0) with the rim radius through the opening (it must
+grow) and the fade (it shrinks, long step by long step) and the distance of full bloom
+from the cached bloom. ``--quick``: the pillar,
 for a smoke run. No ROS involved.
 """
 import argparse
@@ -22,7 +23,10 @@ import _common
 from asagao_ros.core import SimConfig, Simulation  # noqa: E402
 
 
-def _radius_m(x):
+def _rim_radius_m(sim):
+    """The flower's radius at its rim [m] (the tip cross-section; the bud's widest part
+    is its fixed base)."""
+    x = sim.positions[sim.tip_nodes]
     return float(np.max(np.hypot(x[:, 0], x[:, 1])))
 
 
@@ -32,14 +36,14 @@ def run(config):
     sim = Simulation(config)
     end = config.fade_duration_h
     steps = [dict(hours=sim.plant_time_h, iterations=0, wall_s=0.0,
-                  radius_m=_radius_m(sim.positions), crossings=sim.self_intersections(),
+                  radius_m=_rim_radius_m(sim), crossings=sim.self_intersections(),
                   inverted=sim.inverted_cells())]
     bloom_distance = None
     while sim.plant_time_h < end - 1e-9:
         report = sim.long_step()
         steps.append(dict(hours=sim.plant_time_h, iterations=report.short_steps,
                           wall_s=report.wall_s, settled=report.settled,
-                          radius_m=_radius_m(sim.positions),
+                          radius_m=_rim_radius_m(sim),
                           crossings=sim.self_intersections(), inverted=sim.inverted_cells()))
         if abs(sim.plant_time_h) < 1e-9 and config.start == 'bud':
             d = np.linalg.norm(sim.positions - sim.bloom_positions, axis=1)
@@ -54,6 +58,8 @@ def run(config):
             'inverted_max': max(s['inverted'] for s in steps),
             'opening_radius_grows': bool(np.all(np.diff(
                 [s['radius_m'] for s in steps if s['hours'] <= 1e-9]) > 0)),
+            'fade_radius_shrinks': bool(np.all(np.diff(
+                [s['radius_m'] for s in steps if s['hours'] >= -1e-9]) < 0)),
             'bloom_distance': bloom_distance, 'long_steps': steps}
 
 
@@ -86,6 +92,7 @@ def main(argv=None):
         'opening_iterations': day['opening_iterations'], 'all_settled': day['all_settled'],
         'crossings_max': day['crossings_max'], 'inverted_max': day['inverted_max'],
         'opening_radius_grows': day['opening_radius_grows'],
+        'fade_radius_shrinks': day['fade_radius_shrinks'],
         'bloom_distance': day['bloom_distance'], 'day_long_steps': day['long_steps']}
     if args.json:
         _common.emit_json(document)
@@ -93,7 +100,7 @@ def main(argv=None):
     print(f"{scene}: the day (bud at {day['long_steps'][0]['hours']:g} h to "
           f"{day_cfg.fade_duration_h:g} h) against the fade (0 to {fade_cfg.fade_duration_h:g} h), "
           f"{len(days)} interleaved repeats, load {document['machine']['load_1min']:.2f}")
-    print(f"{'hours':>6} {'iters':>6} {'wall_s':>7} {'radius_mm':>9} {'cross':>5} {'inv':>4}")
+    print(f"{'hours':>6} {'iters':>6} {'wall_s':>7} {'rim_r_mm':>9} {'cross':>5} {'inv':>4}")
     for s in day['long_steps']:
         print(f"{s['hours']:6.3f} {s['iterations']:6d} {s['wall_s']:7.2f} "
               f"{s['radius_m'] * 1e3:9.2f} {s['crossings']:5d} {s['inverted']:4d}")
@@ -103,8 +110,9 @@ def main(argv=None):
           f"in {document['opening_median_s']:.1f} s); day / fade = {document['day_over_fade']:.2f} "
           f"(target < 2)")
     print(f"every long step settled: {day['all_settled']}; most crossings {day['crossings_max']}, "
-          f"most inverted cells {day['inverted_max']}; radius grows through the opening: "
-          f"{day['opening_radius_grows']}; full bloom from the cached bloom: max "
+          f"most inverted cells {day['inverted_max']}; rim radius grows at every long step of "
+          f"the opening: {day['opening_radius_grows']}, shrinks at every one of the fade: "
+          f"{day['fade_radius_shrinks']}; full bloom from the cached bloom: max "
           f"{d['max_m'] * 1e3:.3f} mm, RMS {d['rms_m'] * 1e3:.3f} mm")
 
 

@@ -138,10 +138,12 @@ def test_gamma_set_before_full_bloom_starts_the_fade_at_full_bloom():
     assert fi == pytest.approx(0.5 * math.exp(-5.0 * 0.5 / 5.0) + 0.5)
 
 
-def test_the_flower_opens_without_crossing_or_inverting_and_ends_at_the_bloom():
-    """The whole flower from the bud (-2 h): the radius grows at every long step, the
-    exact audit finds no edge through a face and no inverted cell at any of them, and the
-    opening ends at the bloom's rest state, within the stated distance of the cached bloom."""
+def test_the_flower_opens_and_fades_without_crossing_or_inverting():
+    """The whole flower from the bud (-2 h): the rim widens at every long step of the
+    opening, which ends at the bloom's rest state, within the stated distance of the cached
+    bloom; then it shrinks at every long step of the fade's first hour, where the tips
+    first touch the inner surface. At every long step the exact audit finds no edge
+    through a face and no inverted cell. (bench/day.py runs the whole day to 5 h.)"""
     sim = Simulation(SimConfig(scene='flower', start='bud'))
     radii = [_rim_radius(sim)]
     assert sim.self_intersections() == 0 and sim.inverted_cells() == 0
@@ -156,3 +158,11 @@ def test_the_flower_opens_without_crossing_or_inverting_and_ends_at_the_bloom():
     assert distance.max() < FLOWER_BLOOM_DISTANCE_M
     assert math.sqrt(np.mean(distance ** 2)) < FLOWER_BLOOM_RMS_M
     np.testing.assert_allclose(sim.positions, _bloom_at_rest(sim), atol=REST_DISTANCE_M)
+    fading = [radii[-1]]
+    while sim.plant_time_h < 1.0 - 1e-9:
+        report = sim.long_step()
+        assert sim.phase == 'fading' and report.settled
+        assert sim.self_intersections() == 0 and sim.inverted_cells() == 0, sim.plant_time_h
+        fading.append(_rim_radius(sim))
+    assert report.contacts > 0
+    assert len(fading) == 3 and np.all(np.diff(fading) < 0), fading

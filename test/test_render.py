@@ -447,3 +447,16 @@ def test_a_day_from_the_bud_renders_the_opening_then_the_fade(tmp_path):
                                       plant_hours_per_second=overrides['plant_hours_per_second'])
                        for h in plant]
     assert markers[0] < START_NS == markers[4]
+
+
+def test_frames_take_plant_times_before_full_bloom():
+    """--hours=-2,-1,0 selects the opening of a day from the bud; the titles say which
+    part of the day a frame shows."""
+    from asagao_ros import frames
+    args = frames.build_parser().parse_args(['-o', 'x', '--hours=-2,-1,0,2.5'])
+    assert args.hours == [-2.0, -1.0, 0.0, 2.5]
+    assert frames.select_frames([-2.0, -1.875, -1.0, 0.0, 0.5], [-1.0, 0.0]) == [2, 3]
+    labels = [frames._label(frames.MeshFrame(h, 0, None, None, 'asagao'))
+              for h in (-1.0, 0.0, 2.5)]
+    assert labels == ['opening, plant time -1.0 h', 'bloom, plant time 0.0 h',
+                      'plant time 2.5 h']
