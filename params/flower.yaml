@@ -1,8 +1,9 @@
 # The default scene: the whole flower with the paper's parameters (gamma_i 0.7, gamma_o 0.05),
 # every long step solved to its rest state (solver: newton, largest net force below 1e-6 N)
 # with intersection-free contact (IPC barrier, CCD line search) and cells that cannot
-# invert. Measured (bench/fade.py, 5 h, at 1e-7 N): 413 Newton iterations, every long step
-# converged, 0 exact self-intersections and 0 inverted cells at every long step.
+# invert. Measured (bench/fade.py and bench/day.py, 5 h): 448 Newton iterations, 77-95 s
+# here, every long step converged, 0 exact self-intersections and 0 inverted cells at every
+# long step. params/day.yaml is this flower's whole day, from the bud.
 # The paper's integrator is params/paper.yaml; the fast/live presets use it too.
 # Every key is a parameter of asagao_sim (msg_docs/asagao_sim.md); floats keep a decimal point.
 /**:
