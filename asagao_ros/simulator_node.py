@@ -55,9 +55,9 @@ FLOWER_QOS = topics.FLOWER_QOS
 _EXIT_LINGER_S = 1.0
 
 # Core config fields that the core reads on every call and the node may change live.
-_LIVE_CONFIG = ('delta_x_m', 'long_step_h', 'max_short_steps', 'solver',
-                'residual_tolerance_n', 'barrier_distance_m', 'barrier_stiffness',
-                'cell_volume_activation', 'cell_volume_stiffness_pa')
+_LIVE_CONFIG = tuple(spec.name for spec in table.PARAMETERS
+                     if spec.config and spec.apply == table.LIVE
+                     and spec.name not in ('gamma_inner', 'gamma_outer'))
 # Parameters that change what the published Marker looks like without a step.
 _MARKER_PARAMS = ('frame_id', 'marker_ns', 'marker_id', 'position_m')
 

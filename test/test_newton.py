@@ -166,6 +166,18 @@ def test_flower_first_hour_rests_without_crossing_or_inverting():
     assert report.contacts > 0
 
 
+def test_whole_flower_fade_at_gamma_0_3_rests_without_crossing_or_inverting():
+    """The whole 5 h fade of the flower at gamma_i 0.3 with the defaults (about 120 Newton
+    iterations; the 0.7 fade, 448, is bench/fade.py's): every long step converges and the
+    exact audit finds no edge through a face and no inverted cell at any of them."""
+    sim = Simulation(SimConfig(scene='flower', gamma_inner=0.3))
+    while sim.plant_time_h < sim.config.fade_duration_h - 1e-9:
+        report = sim.long_step()
+        assert report.settled and report.residual_n <= sim.config.residual_tolerance_n
+        assert sim.self_intersections() == 0 and sim.inverted_cells() == 0, sim.plant_time_h
+    assert sim.tip_metrics()['tip_curl_deg'] > 90
+
+
 def test_broad_phase_misses_no_overlapping_box_pair_on_random_meshes():
     rng = np.random.default_rng(3)
     for _ in range(8):

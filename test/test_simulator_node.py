@@ -481,6 +481,9 @@ def test_start_bud_set_through_the_parameter_service_plays_the_day_after_reset(h
     client.spin_until(lambda: client.state.get('phase') == 'opening', 5.0, 'the bud')
     assert client.plant_time() == pytest.approx(-0.5)
     bud_marker, _ = marker_points(client.markers[-1])
+    # The opening's long step is live, like long_step_h.
+    assert client.set(opening_long_step_h=0.25)[0].successful
+    assert sim.simulation.config.opening_long_step_h == 0.25
     n = len(client.diagnostics)
     assert client.set_paused(False).success
     client.spin_until(lambda: client.state.get('state') == 'finished', 30.0, 'finished')
@@ -488,6 +491,7 @@ def test_start_bud_set_through_the_parameter_service_plays_the_day_after_reset(h
     seen = client.diagnostics[n:]
     plant = [float(d['plant_time_h']) for d in seen]
     assert plant == sorted(plant) and plant[0] < 0.0
+    assert {h for h in plant if h < 0.0} == {-0.5, -0.25}    # the opening's long steps
     phases = [d['phase'] for d in seen]
     assert phases.index('fading') > 0 and 'opening' not in phases[phases.index('fading'):]
     # The bud is the red-purple end of the colour scale, every vertex alike; the fade
