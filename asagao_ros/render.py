@@ -12,8 +12,9 @@ the file a live ``asagao_sim`` + ``asagao_recorder`` pair would have produced:
 * ``/parameter_events`` (rcl_interfaces/msg/ParameterEvent): one event at the start, node
   ``/asagao``, every parameter of the node as ``new_parameters``.
 
-Stamps follow :func:`asagao_ros.core.clock.stamp_ns` of plant time, the node's rule, with
-``start_ns`` the wall clock when the bloom frame is written; log_time = publish_time = stamp,
+Stamps follow :func:`asagao_ros.core.clock.stamp_ns` of plant time since the first frame,
+the node's rule, with ``start_ns`` the wall clock when the first frame (the bloom, or the
+bud) is written; log_time = publish_time = stamp,
 so the file plays back at the pace of a live run (``plant_hours_per_second``).
 
     asagao_render [--params FILE] --output FILE.mcap [--end-hours H] [--max-short-steps N]
@@ -229,6 +230,7 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
     rate = float(values['plant_hours_per_second'])
     cap = int(cfg.max_short_steps if max_short_steps is None else max_short_steps)
     triangles = sim.topology.triangles
+    origin_h = sim.plant_time_h
     extra_common = [('end_time_h', f'{end_hours:.6g}'),
                     ('plant_hours_per_second', f'{rate:.6g}')]
     index = 0
@@ -248,7 +250,9 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
             if not player.settled:
                 return      # interrupted inside this long step: no half-relaxed frame
         finished = player.at_end
-        stamp = clock.stamp_ns(sim.plant_time_h, start_ns=start_ns, plant_hours_per_second=rate)
+        # start_ns is the first frame's (the bloom's, or a bud's before it).
+        stamp = clock.stamp_ns(sim.plant_time_h - origin_h, start_ns=start_ns,
+                               plant_hours_per_second=rate)
         sec, nanosec = _split(stamp)
         marker = encode_marker(
             stamp_sec=sec, stamp_nanosec=nanosec, frame_id=values['frame_id'],
@@ -384,7 +388,8 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
 
     ``overrides``: {parameter: value} (see :func:`load_params`; None = the default scene).
     ``end_hours`` [h]: where the fade ends (default ``end_time_h`` if overridden, else the
-    scene's ``fade_duration_h``). ``start_ns``: ROS time of the bloom frame (default: the wall
+    scene's ``fade_duration_h``). ``start_ns``: ROS time of the first frame, the bloom or the
+    bud (default: the wall
     clock then). ``stop()`` True interrupts (the file is still closed properly).
     ``progress_stream``: where the progress bar goes (None = no bar).
 
@@ -458,8 +463,8 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
     wall = time.perf_counter() - wall_begin
     return RenderSummary(
         output=os.fspath(output), frames=frames, long_steps=max(0, frames - 1),
-        start_time_h=start_h, plant_time_h=plant_h, end_hours=end_hours, bytes=size, wall_s=wall, build_s=build_s,
-        fade_s=wall - build_s, short_steps=short_steps, hit_cap_frames=capped,
+        start_time_h=start_h, plant_time_h=plant_h, end_hours=end_hours, bytes=size,
+        wall_s=wall, build_s=build_s, fade_s=wall - build_s, short_steps=short_steps, hit_cap_frames=capped,
         interrupted=interrupted, scene=cfg.scene)
 
 

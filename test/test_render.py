@@ -426,7 +426,7 @@ def test_foxglove_layout(pillar):
 def test_a_day_from_the_bud_renders_the_opening_then_the_fade(tmp_path):
     """start: bud: the first frame is the bud at plant time -bloom_duration_h, the opening
     in opening_long_step_h, full bloom at 0, then the fade in long_step_h; stamps follow
-    plant time (the bud's before the bloom's START_NS)."""
+    plant time from the first frame (the bud's) at START_NS."""
     path = str(tmp_path / 'day.mcap')
     overrides = dict(render.load_params(PILLAR_PARAMS), start='bud', bloom_duration_h=0.5)
     summary = render.render(path, overrides=overrides, end_hours=1.0,
@@ -443,10 +443,11 @@ def test_a_day_from_the_bud_renders_the_opening_then_the_fade(tmp_path):
     assert [s['phase'] for s in states] == ['opening'] * 4 + ['fading'] * 3
     assert [s['state'] for s in states][-1] == 'finished'
     markers = [m.log_time for _, c, m in messages if c.topic == '/asagao/flower']
-    assert markers == [clock.stamp_ns(h, start_ns=START_NS,
+    assert markers == [clock.stamp_ns(h + 0.5, start_ns=START_NS,
                                       plant_hours_per_second=overrides['plant_hours_per_second'])
                        for h in plant]
-    assert markers[0] < START_NS == markers[4]
+    # The first frame (the bud) at start_ns, with the parameters: nothing before it.
+    assert markers[0] == START_NS == min(m.log_time for _, _, m in messages)
 
 
 def test_frames_take_plant_times_before_full_bloom():
