@@ -91,6 +91,8 @@ def main(argv=None):
         'fade_iterations': fades[-1]['iterations'], 'day_iterations': day['iterations'],
         'opening_iterations': day['opening_iterations'], 'all_settled': day['all_settled'],
         'crossings_max': day['crossings_max'], 'inverted_max': day['inverted_max'],
+        'fade_crossings_max': fades[-1]['crossings_max'],
+        'fade_inverted_max': fades[-1]['inverted_max'],
         'opening_radius_grows': day['opening_radius_grows'],
         'fade_radius_shrinks': day['fade_radius_shrinks'],
         'bloom_distance': day['bloom_distance'], 'day_long_steps': day['long_steps']}
@@ -109,6 +111,8 @@ def main(argv=None):
           f"{day_s:.1f} s ({day['iterations']} iterations, opening {day['opening_iterations']} "
           f"in {document['opening_median_s']:.1f} s); day / fade = {document['day_over_fade']:.2f} "
           f"(target < 2)")
+    print(f"the fade alone: most crossings {document['fade_crossings_max']}, most inverted "
+          f"cells {document['fade_inverted_max']}")
     print(f"every long step settled: {day['all_settled']}; most crossings {day['crossings_max']}, "
           f"most inverted cells {day['inverted_max']}; rim radius grows at every long step of "
           f"the opening: {day['opening_radius_grows']}, shrinks at every one of the fade: "
