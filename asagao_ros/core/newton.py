@@ -14,11 +14,17 @@ over the free nodes' positions. This module finds it by Newton's method:
   it is first shifted by mu I [N/m] up to ``MU_SOFT_MAX`` (near rest it is indefinite by
   only a few 0.01 N/m); then the barrier blocks are projected to PSD (their b' times
   distance-Hessian part is what goes far negative: -300 N/m measured on a folding cell,
-  against -0.1 N/m from the springs) and the shift grows 10x until the factor exists;
-  mu also grows where the line search had to cut a step (a soft bending mode thrown up
-  an energy wall). Projecting each spring too (the usual recipe) was
-  measured here to drop the curvature that makes Newton quadratic: 0.8 convergence rate
-  per iteration on the curling pillar against a few iterations to 1e-10 N unprojected.
+  against -0.1 N/m from the springs) and the shift grows again up to ``MU_SOFT_MAX``;
+  failing that, the springs are projected too (a compressed spring's transverse
+  curvature k (1 - L0/l) < 0 clamped to 0) and the shift grows 10x until the factor
+  exists. mu also grows where the line search had to cut a step (a soft bending mode
+  thrown up an energy wall). Projecting every spring from the start (the usual recipe)
+  was measured here to drop the curvature that makes Newton quadratic: 0.8 convergence
+  rate per iteration on the curling pillar against a few iterations to 1e-10 N
+  unprojected. Projecting them only as the last rung, instead of shifting the barrier-
+  projected matrix up to 1e6 N/m, was measured on the flower's 5 h fade (one BLAS
+  thread): 417 Newton iterations against 912, the 1.5 h long step 36 against 359 (its
+  shifts of 1-10 N/m, above the membranes' 3 N/m, had damped every step to ~0.03 mm).
 - Linear solve: the free nodes are numbered by reverse Cuthill-McKee, which puts every
   spring and cell in a narrow band, factored by LAPACK's banded Cholesky. Contacts that
   join nodes far apart in that order (a petal curled onto itself) widen the band of a
@@ -46,6 +52,7 @@ import scipy.sparse.linalg
 from numba import njit
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import reverse_cuthill_mckee
+from threadpoolctl import ThreadpoolController
 
 from . import contact
 from .kernels import spring_energy
@@ -56,10 +63,12 @@ ARMIJO_C = 1e-4
 MU_FLOOR = 1e-2
 MU_CEILING = 1e6
 # The largest shift [N/m] tried on the exact Hessian before the barrier blocks are
-# projected: a third of the membrane springs' 3 N/m, so the soft modes keep their
+# projected, and on that before the springs are: a third of the membrane springs' 3 N/m, so the soft modes keep their
 # curvature. Measured on the flower's first long step: 59 iterations, against 166 when
 # an indefinite exact matrix went straight to projection (linear convergence there).
 MU_SOFT_MAX = 1.0
+# One BLAS thread for every solve (see :func:`_one_blas_thread`); made on first use.
+_THREADPOOLS = None
 # A system this small (DOFs) widens its band to hold every contact; a larger one with
 # contacts outside the band is factored as a sparse matrix instead.
 BAND_WIDEN_MAX_DOF = 600
@@ -533,6 +542,7 @@ class _Terms:
     contacts: int
     closest: float
     smallest_ratio: float
+    positions: np.ndarray = None   # the x these terms are of (a view: valid until x moves)
 
 
 class _Energy:
@@ -603,20 +613,23 @@ class _Energy:
                                              term_blocks, count, True)
             e += ev
         return _Terms(e, grad, nodes, term_blocks, count, floor_diag, contacts, closest,
-                      smallest)
+                      smallest, x)
 
     def newton_direction(self, terms, mu, rhs):
         """Solve (H + mu I) p = rhs [DOF, band order] with H as exact as the factor
-        allows: the exact Hessian with the smallest shift mu' >= mu (10x steps from
-        MU_FLOOR) up to MU_SOFT_MAX; failing that, the barrier blocks projected to PSD
-        with the shift growing from mu again, up to MU_CEILING.
-        Returns (p, mu', factorizations)."""
+        allows, in three rungs: the exact Hessian with the smallest shift mu' >= mu (10x
+        steps from MU_FLOOR) up to MU_SOFT_MAX; with contact or cell terms, their blocks
+        projected to PSD, the shift again from mu up to MU_SOFT_MAX; then the springs
+        projected too, the shift from mu up to MU_CEILING. Returns (p, mu',
+        factorizations)."""
         problem = self.p
         n = problem.dof_count
         needed = _term_bandwidth(problem.node_rank, terms.term_nodes, terms.term_count)
         band = needed <= problem.bandwidth or n <= BAND_WIDEN_MAX_DOF
         width = min(max(needed, problem.bandwidth), n - 1)
         term_blocks = terms.term_blocks
+        spring_blocks = self.blocks
+        rung = 0   # 0: exact; 1: barrier blocks projected; 2: springs projected as well
         factorizations = 0
         matrix = None
         shift = mu
@@ -624,7 +637,7 @@ class _Energy:
             factorizations += 1
             if band:
                 ab = np.empty((width + 1, n))
-                _assemble(ab, problem.node_rank, self.si, self.sj, self.blocks,
+                _assemble(ab, problem.node_rank, self.si, self.sj, spring_blocks,
                           terms.term_nodes, term_blocks, terms.term_count, terms.floor_diag,
                           shift)
                 try:
@@ -637,22 +650,32 @@ class _Energy:
             else:
                 if matrix is None:
                     matrix = _csc(n, *_triplets(problem.node_rank, self.si, self.sj,
-                                                self.blocks, terms.term_nodes, term_blocks,
+                                                spring_blocks, terms.term_nodes, term_blocks,
                                                 terms.term_count, terms.floor_diag))
                 p = _sparse_spd_solve(n, *matrix, shift, rhs)
                 if p is not None:
                     return p, shift, factorizations
             shift = max(MU_FLOOR, 10.0 * shift)
-            exact = term_blocks is terms.term_blocks
-            if exact and terms.term_count and shift > MU_SOFT_MAX:
+            if rung == 0 and terms.term_count and shift > MU_SOFT_MAX:
                 # Near rest the exact matrix is often indefinite by a few 0.01 N/m
                 # (a compressed spring's buckling mode against the membrane's softest
                 # ones), which a small shift cures while keeping Newton quadratic.
                 # Beyond that, drop the barriers' negative curvature (b' times the
                 # distance or volume Hessian: -300 N/m measured on a folding cell) and
                 # start the shift again from where it was.
+                rung = 1
                 term_blocks = term_blocks.copy()
                 _project_terms(term_blocks, terms.term_count)
+                matrix = None
+                shift = mu
+            elif rung == 1 and shift > MU_SOFT_MAX and not self.project:
+                # Still indefinite: compressed springs (the contracting membranes
+                # buckle). A shift above their 3 N/m would damp every direction alike,
+                # so drop their negative transverse curvature instead.
+                rung = 2
+                spring_blocks = np.empty_like(self.blocks)
+                _spring_terms(terms.positions, self.si, self.sj, self.sk, self.rest,
+                              np.zeros_like(terms.grad), spring_blocks, True)
                 matrix = None
                 shift = mu
             elif shift >= MU_CEILING:
@@ -694,6 +717,20 @@ def _term_bandwidth(rank, term_nodes, term_count):
     return widest
 
 
+def _one_blas_thread():
+    """A context in which BLAS (SuperLU's dense kernels, LAPACK's banded Cholesky) runs
+    on one thread. Its thread count changes the round-off, and on the flower, which is
+    multistable once it touches itself, round-off picks the path: the default fade took
+    448 Newton iterations with OpenBLAS's 2 threads here and 912 with one, 14.8 mm apart
+    at 1.5 h. Pinned, a solve gives the same positions bit for bit on any core count; at
+    this size a second thread was measured to gain nothing (SuperLU factor 20-33 ms on
+    the flower either way)."""
+    global _THREADPOOLS
+    if _THREADPOOLS is None:
+        _THREADPOOLS = ThreadpoolController()
+    return _THREADPOOLS.limit(limits=1, user_api='blas')
+
+
 def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force, *,
                      residual_tolerance_n, max_iterations, d_hat_m, barrier_stiffness,
                      volume_activation, volume_stiffness_pa, floor_z_m=0.0, max_move_m,
@@ -715,6 +752,21 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
     Raises FloatingPointError on a non-finite state or a Hessian that no shift up to
     MU_CEILING makes definite.
     """
+    with _one_blas_thread():
+        return _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
+                      residual_tolerance_n=residual_tolerance_n,
+                      max_iterations=max_iterations, d_hat_m=d_hat_m,
+                      barrier_stiffness=barrier_stiffness,
+                      volume_activation=volume_activation,
+                      volume_stiffness_pa=volume_stiffness_pa, floor_z_m=floor_z_m,
+                      max_move_m=max_move_m, project_springs=project_springs,
+                      record_energy=record_energy, lists=lists, mu=mu)
+
+
+def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force, *,
+           residual_tolerance_n, max_iterations, d_hat_m, barrier_stiffness,
+           volume_activation, volume_stiffness_pa, floor_z_m, max_move_m, project_springs,
+           record_energy, lists, mu):
     start = time.perf_counter()
     energy = _Energy(problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
                      d_hat=d_hat_m, kappa=barrier_stiffness,
