@@ -13,7 +13,8 @@ their penalty contacts chatter they never came to rest.)
 
 Computed through :mod:`asagao_ros.sweep` (several references at once run in parallel) and
 cached under ``bench/.cache/`` keyed by the configuration, the plant times, the residual,
-the cap and the source of the core's physics (an edit to a kernel makes a new reference).
+the cap and the source of the whole core (an edit to a kernel or to the solver makes a new
+reference: the flower is multistable, so the solver's path picks its rest state).
 
 Error of a run against the reference, per long step: RMS and largest node distance [mm],
 tip curl difference [deg] (largest over the pillars) and the run's largest residual force
@@ -36,9 +37,6 @@ CACHE_DIR = os.path.join(_common.BENCH, '.cache')
 CACHE_PREFIX = 'reference'
 REFERENCE_RESIDUAL_N = 1e-9
 DEFAULT_CAP = {'pillar': 5_000, 'flower': 5_000}
-# The physics a reference depends on (not the solver, not the node).
-_PHYSICS = sweep.PHYSICS_SOURCES
-physics_digest = sweep.physics_digest
 plant_hours = sweep.plant_hours
 # Per-long-step arrays of a stored reference (a longer one is cut to a shorter fade's).
 _PER_STEP = ('hours', 'positions', 'residual_n', 'short_steps', 'curls_deg', 'wall_s')
@@ -57,7 +55,7 @@ def reference_task(config, *, end_h=None, cap=None):
     cfg = reference_config(config)
     cap = DEFAULT_CAP[cfg.scene] if cap is None else int(cap)
     return sweep.FadeTask(cfg, plant_hours(cfg, end_h), max_short_steps=cap,
-                          equilibrium_residual=True, digest_kind='physics',
+                          equilibrium_residual=True, digest_kind='core',
                           label=f'reference {cfg.scene}')
 
 

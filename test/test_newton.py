@@ -166,9 +166,24 @@ def test_flower_first_hour_rests_without_crossing_or_inverting():
     assert report.contacts > 0
 
 
+def test_a_flower_solve_is_bit_identical_whatever_blas_threads_the_caller_allows():
+    """SuperLU's BLAS rounds differently on 1 and 2 threads (5e-13 m apart after 20
+    iterations when the caller's limit is left to act, and on the multistable flower
+    that picks the path); the solver pins its own solves to one thread."""
+    from threadpoolctl import threadpool_limits
+
+    def twenty_iterations(threads):
+        sim = Simulation(SimConfig(scene='flower'))
+        with threadpool_limits(limits=threads, user_api='blas'):
+            sim.long_step(max_short_steps=20)
+        return sim.positions
+
+    assert np.array_equal(twenty_iterations(1), twenty_iterations(2))
+
+
 def test_whole_flower_fade_at_gamma_0_3_rests_without_crossing_or_inverting():
     """The whole 5 h fade of the flower at gamma_i 0.3 with the defaults (about 120 Newton
-    iterations; the 0.7 fade, 448, is bench/fade.py's): every long step converges and the
+    iterations; the 0.7 fade, 417, is bench/fade.py's): every long step converges and the
     exact audit finds no edge through a face and no inverted cell at any of them."""
     sim = Simulation(SimConfig(scene='flower', gamma_inner=0.3))
     while sim.plant_time_h < sim.config.fade_duration_h - 1e-9:
