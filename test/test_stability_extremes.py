@@ -296,6 +296,31 @@ def test_tau_at_the_bound_is_stable_over_a_long_run():
     assert np.max(np.abs(sim.velocities)) < 1.0  # m/s: no growing oscillation
 
 
+@pytest.mark.parametrize('scene', ['pillar', 'flower'])
+def test_gamma_change_at_the_maximum_rate_rests_without_crossing_or_inverting(scene):
+    """The default solver under the fastest contraction the ranges allow (a = -100 over a
+    0.01 h fade; gamma_i from 0.3 to 0.95 at once after the first long step): every long
+    step reaches its rest state, and the exact audit finds no edge through a face and no
+    inverted cell at any of them."""
+    low_a, _ = _range('decay_rate_a')
+    low_fade, _ = _range('fade_duration_h')
+    cfg = SimConfig(scene=scene, gamma_inner=0.3, decay_rate_a=low_a,
+                    fade_duration_h=low_fade, long_step_h=low_fade)
+    try:
+        tau = 0.95 * _bound(cfg.replace(gamma_inner=0.95))
+    except ValueError as err:
+        tau = 0.95 * float(str(err).split('largest stable short step is ')[1].split(' s')[0])
+    sim = Simulation(cfg.replace(tau_s=min(tau, cfg.tau_s)))
+    for step in range(4):
+        if step == 1:
+            sim.set_gammas(gamma_inner=0.95)
+        report = sim.long_step()
+        assert report.settled and report.residual_n <= sim.config.residual_tolerance_n, step
+        assert sim.self_intersections() == 0 and sim.inverted_cells() == 0, step
+    fi, _, _ = sim.contraction()
+    assert fi == pytest.approx(0.05, abs=1e-6)  # 3 x (a t = -100) since the change
+
+
 def test_gamma_change_at_the_maximum_rate_in_mid_run():
     """The fastest contraction the ranges allow (a = -100 over a 0.01 h fade, gamma from 0
     to 0.95 at once in mid-run): rest lengths stay continuous, the run stays finite and
