@@ -20,7 +20,7 @@ VENV_FLAGS :=
 endif
 STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py setup.cfg | sha1sum | cut -c1-12)
 
-.PHONY: venv test run bench bench-peers tradeoff atlas day-pictures clean
+.PHONY: venv test run bench bench-peers tradeoff atlas pictures fade-pictures day-pictures fig9 clean
 
 # A rerun reuses the virtualenv; it is rebuilt only when the pins or the package's set-up
 # (setup.py, setup.cfg: its console scripts) change.
@@ -76,6 +76,15 @@ bench: venv
 # The speed/accuracy table and plot of the README (msg_docs/tradeoff.md, img/tradeoff.png).
 tradeoff: venv
 	$(PY) bench/tradeoff.py
+
+# The README's pictures: the fade (bloom, mid-fade, end), the day, the paper's Fig. 9.
+pictures: fade-pictures day-pictures fig9
+
+fade-pictures: venv
+	$(PY) -m asagao_ros.frames --params params/flower.yaml --output-dir msg_docs/img --hours 0,2.5,5
+
+fig9: venv
+	$(PY) bench/fig9.py
 
 # The README's picture of the day (bud, opening, full bloom, mid-fade, end).
 day-pictures: venv

@@ -79,6 +79,12 @@ def newton(scene, label, residual_n):
                    dict(solver='newton', residual_tolerance_n=residual_n, max_short_steps=2000))
 
 
+def _tolerance(newtons):
+    """1e-07 -> '1e-7': a row's tolerance as the table writes it."""
+    mantissa, exponent = f'{newtons:.0e}'.split('e')
+    return f'{mantissa}e{int(exponent)}'
+
+
 def settings(quick):
     """The sweep. The rest-state solver (the default) at four tolerances; then the
     paper's dynamics, every row changing one knob from its defaults (tau 0.4 ms,
@@ -86,9 +92,10 @@ def settings(quick):
     rows = []
     for scene in ('pillar', 'flower'):
         s = scene
-        rows += [newton(s, 'newton 1e-6 N (default)', 1e-6), newton(s, 'newton 1e-4 N', 1e-4)]
-        if not quick:
-            rows += [newton(s, 'newton 1e-5 N', 1e-5), newton(s, 'newton 1e-7 N', 1e-7)]
+        default = SimConfig().residual_tolerance_n
+        rows.append(newton(s, f'newton {_tolerance(default)} N (default)', default))
+        looser = (1e-4,) if quick else (1e-4, 1e-5, 1e-6)
+        rows += [newton(s, f'newton {_tolerance(t)} N', t) for t in looser if t != default]
         rows += [
             Setting(s, 'dynamics (defaults)', 'baseline'),
             Setting(s, 'delta_x 1e-5 m', 'delta_x', dict(delta_x_m=1e-5)),

@@ -54,7 +54,7 @@
     max_short_steps_per_frame: 1
     # The rest-state solver (Newton) and its contact and cell barriers
     solver: 'newton'
-    residual_tolerance_n: 1.0e-06
+    residual_tolerance_n: 1.0e-07
     barrier_distance_m: 0.0001
     barrier_stiffness: 100.0
     cell_volume_activation: 0.1

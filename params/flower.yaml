@@ -1,9 +1,10 @@
 # The default scene: the whole flower with the paper's parameters (gamma_i 0.7, gamma_o 0.05),
-# every long step solved to its rest state (solver: newton, largest net force below 1e-6 N)
+# every long step solved to its rest state (solver: newton, largest net force below 1e-7 N)
 # with intersection-free contact (IPC barrier, CCD line search) and cells that cannot
-# invert. Measured (bench/fade.py and bench/day.py, 5 h): 448 Newton iterations, 77-95 s
-# here, every long step converged, 0 exact self-intersections and 0 inverted cells at every
-# long step. params/day.yaml is this flower's whole day, from the bud.
+# invert. Measured (bench/fade.py, 5 h): 408 Newton iterations, 58 s here, every long step
+# converged, 0 exact self-intersections and 0 inverted cells at every long step; one BLAS
+# thread, so every run gives the same mesh. params/day.yaml is this flower's whole day,
+# from the bud.
 # The paper's integrator is params/paper.yaml; the fast/live presets use it too.
 # Every key is a parameter of asagao_sim (msg_docs/asagao_sim.md); floats keep a decimal point.
 /**:
@@ -52,7 +53,7 @@
     max_short_steps_per_frame: 1
     # The rest-state solver (Newton) and its contact and cell barriers
     solver: 'newton'
-    residual_tolerance_n: 1.0e-06
+    residual_tolerance_n: 1.0e-07
     barrier_distance_m: 0.0001
     barrier_stiffness: 100.0
     cell_volume_activation: 0.1

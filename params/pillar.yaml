@@ -1,5 +1,5 @@
 # One pillar (rib) as in the paper's Fig. 9: gamma_o 0.05, gamma_i 0.7, every long step
-# solved to its rest state (solver: newton, below 1e-6 N) with intersection-free contact
+# solved to its rest state (solver: newton, below 1e-7 N) with intersection-free contact
 # and cells that cannot invert: 0 self-intersections and 0 inverted cells at every long
 # step, well under a second for the 5 h fade (bench/fig9.py).
 # Every key is a parameter of asagao_sim (msg_docs/asagao_sim.md); floats keep a decimal point.
@@ -47,7 +47,7 @@
     max_short_steps_per_frame: 5
     # The rest-state solver (Newton) and its contact and cell barriers
     solver: 'newton'
-    residual_tolerance_n: 1.0e-06
+    residual_tolerance_n: 1.0e-07
     barrier_distance_m: 0.0001
     barrier_stiffness: 100.0
     cell_volume_activation: 0.1

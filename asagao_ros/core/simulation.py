@@ -90,7 +90,10 @@ class SimConfig:
     fix_lower_half: bool = True          # the paper's cut (2.5): the tube is not stepped
     audit_crossings: bool = False
     solver: str = 'newton'               # 'dynamics': the paper's short steps; 'quasistatic': L-BFGS
-    residual_tolerance_n: float = 1e-6   # [N] the newton / quasistatic stopping rule
+    # [N] the newton / quasistatic stopping rule. 1e-7: on the flower's 5 h fade 1e-6 N
+    # ended on another rest state (6.9 mm from the 1e-9 N reference), 1e-7 on the
+    # reference's (7e-7 mm) in 408 Newton iterations against 417 (msg_docs/tradeoff.md).
+    residual_tolerance_n: float = 1e-7
     barrier_distance_m: float = 1e-4     # d_hat: contact acts between pairs closer than this
     barrier_stiffness: float = 100.0     # kappa [N/m] of the contact barrier
     cell_volume_activation: float = 0.1  # a tet below this fraction of its bloom volume resists
