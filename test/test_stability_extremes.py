@@ -242,6 +242,16 @@ def _bound(cfg):
     return Simulation(cfg).tau_max_s
 
 
+def _tau_stable_at_gamma_095(cfg):
+    """A short step [s] stable once gamma_i reaches 0.95: 95 % of that bound (read from
+    the refusal when cfg's own tau already breaks it), at most cfg's tau."""
+    try:
+        tau = 0.95 * _bound(cfg.replace(gamma_inner=0.95))
+    except ValueError as err:
+        tau = 0.95 * float(str(err).split('largest stable short step is ')[1].split(' s')[0])
+    return min(tau, cfg.tau_s)
+
+
 def test_gamma_zero_changes_nothing_with_either_solver():
     cfg = SimConfig(solver='dynamics', scene='pillar', gamma_inner=0.0, gamma_outer=0.0)
     sim = Simulation(cfg)
@@ -306,11 +316,7 @@ def test_gamma_change_at_the_maximum_rate_rests_without_crossing_or_inverting(sc
     low_fade, _ = _range('fade_duration_h')
     cfg = SimConfig(scene=scene, gamma_inner=0.3, decay_rate_a=low_a,
                     fade_duration_h=low_fade, long_step_h=low_fade)
-    try:
-        tau = 0.95 * _bound(cfg.replace(gamma_inner=0.95))
-    except ValueError as err:
-        tau = 0.95 * float(str(err).split('largest stable short step is ')[1].split(' s')[0])
-    sim = Simulation(cfg.replace(tau_s=min(tau, cfg.tau_s)))
+    sim = Simulation(cfg.replace(tau_s=_tau_stable_at_gamma_095(cfg)))
     for step in range(4):
         if step == 1:
             sim.set_gammas(gamma_inner=0.95)
@@ -329,13 +335,9 @@ def test_gamma_change_at_the_maximum_rate_in_mid_run():
     low_fade, _ = _range('fade_duration_h')
     cfg = SimConfig(solver='dynamics', scene='pillar', gamma_inner=0.0, gamma_outer=0.0, decay_rate_a=low_a,
                     fade_duration_h=low_fade, long_step_h=low_fade, max_short_steps=20000)
-    try:
-        bound_cfg = cfg.replace(gamma_inner=0.95)
-        tau = 0.95 * _bound(bound_cfg)
-    except ValueError as err:
-        tau = 0.95 * float(str(err).split('largest stable short step is ')[1].split(' s')[0])
+    tau = _tau_stable_at_gamma_095(cfg)
     for solver in ('dynamics', 'quasistatic'):
-        sim = Simulation(cfg.replace(tau_s=min(tau, cfg.tau_s)))
+        sim = Simulation(cfg.replace(tau_s=tau))
         sim.long_step()
         before = sim.spring_rest.copy()
         sim.set_gammas(gamma_inner=0.95)
