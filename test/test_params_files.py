@@ -16,6 +16,7 @@ from asagao_ros.core import parameters as table
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PARAMS_FILES = sorted(glob.glob(os.path.join(REPO, 'params', '*.yaml')))
 START_TIMEOUT_S = 60.0
+RETRY_S = 10.0  # a lost reply is asked again after this long
 
 
 def sections(path):
@@ -122,12 +123,22 @@ def test_the_node_loads_it(path, name, ros_env, client, tmp_path):
             assert time.monotonic() < deadline, 'the node did not start'
             executor.spin_once(timeout_sec=0.1)
         names = sorted(values)
-        future = params.get_parameters(names)
         # The services appear when the node object exists; it answers once its constructor
-        # (scene build, a first Numba compile on a fresh clone) is done and it spins.
-        executor.spin_until_future_complete(
-            future, timeout_sec=max(1.0, deadline - time.monotonic()))
-        assert future.done(), f'{name} did not answer get_parameters in {START_TIMEOUT_S} s'
+        # (scene build, a first Numba compile on a fresh clone) is done and it spins. A reply
+        # can still be dropped: Fast DDS gives the reply writer 100 ms to match the client's
+        # reply reader, and on a loaded machine discovery takes longer (ros2/ros2#1253,
+        # ros2/rmw_fastrtps#842). The read is idempotent, so ask again until the deadline.
+        while True:
+            future = params.get_parameters(names)
+            executor.spin_until_future_complete(
+                future, timeout_sec=min(RETRY_S, max(0.1, deadline - time.monotonic())))
+            if future.done() or time.monotonic() >= deadline:
+                break
+        if not future.done():
+            proc.terminate()
+            err = proc.communicate(timeout=20.0)[1]
+            pytest.fail(f'{name} did not answer get_parameters in {START_TIMEOUT_S} s; '
+                        f'its stderr ends: {err[-2000:]}')
         got = dict(zip(names, (parameter_value_to_python(v) for v in future.result().values)))
         for name in names:
             assert got[name] == pytest.approx(values[name]) if isinstance(values[name], float) \
