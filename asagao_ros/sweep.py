@@ -17,6 +17,12 @@ task order:
 
   (one thread per worker so each fade's wall time is its own).
 
+On workers the fades run longest first: the sweep remembers each fade's wall time in
+``sizes.json`` of the cache folder (keyed by the task without the sources' digest, so an
+edit of the core keeps them), submits only as many tasks as the cluster has threads and the
+next one when a worker is free. That is list scheduling in decreasing size, within 4/3 of
+the best makespan; a grid never run before runs in its given order.
+
 A task's key is the sha1 of its configuration, plant times, caps, the version of what a
 task records (:data:`RESULT_VERSION`) and the digest of the sources its result depends on
 (every file of ``asagao_ros/core``; a reference fade only the physics,
@@ -155,6 +161,11 @@ class FadeTask:
         """The key of the same fade without its plant times: every length of one
         configuration's fade shares it (a longer cached fade can serve a shorter one)."""
         return dataclasses.replace(self, hours=()).key(digest)
+
+    def size_key(self):
+        """The key of this fade whatever the sources: where its wall time is remembered
+        (an edit of the core changes a fade's cost little, and its result entirely)."""
+        return self.key(digest='')
 
 
 # ----------------------------------------------------------------------------------------
@@ -307,6 +318,40 @@ def store_result(path, result):
     tmp = f'{path}.{os.getpid()}.tmp.npz'
     np.savez_compressed(tmp, **result)
     os.replace(tmp, path)
+
+
+SIZES_FILE = 'sizes.json'
+
+
+def load_sizes(cache_dir):
+    """{:meth:`FadeTask.size_key`: wall time [s]} of the fades computed with this cache
+    folder ({} if none or unreadable)."""
+    try:
+        with open(os.path.join(cache_dir, SIZES_FILE), encoding='utf-8') as f:
+            sizes = json.load(f)
+    except (OSError, ValueError):
+        return {}
+    return sizes if isinstance(sizes, dict) else {}
+
+
+def remember_sizes(cache_dir, sizes):
+    """Merge ``sizes`` ({size key: wall time [s]}) into the cache folder's record,
+    atomically (a lost update of a concurrent sweep only costs an ordering)."""
+    merged = dict(load_sizes(cache_dir), **sizes)
+    os.makedirs(cache_dir, exist_ok=True)
+    path = os.path.join(cache_dir, SIZES_FILE)
+    tmp = f'{path}.{os.getpid()}.tmp'
+    with open(tmp, 'w', encoding='utf-8') as f:
+        json.dump(merged, f, sort_keys=True)
+    os.replace(tmp, path)
+
+
+def longest_first(tasks, sizes):
+    """Indices of ``tasks`` in the order a cluster should start them: those of unknown
+    size first (in their order: they may be large), then by remembered size, largest
+    first (``sizes`` as :func:`load_sizes` returns)."""
+    known = [sizes.get(t.size_key()) for t in tasks]
+    return sorted(range(len(tasks)), key=lambda i: (known[i] is not None, -(known[i] or 0.0)))
 
 
 # ----------------------------------------------------------------------------------------
@@ -465,6 +510,8 @@ def run(tasks, *, workers=None, scheduler=None, client=None, executor=None, cach
         result = dict(result, key=np.asarray(key),
                       family_key=np.asarray(task.family_key(digests[task.digest_kind])))
         store_result(paths[todo[key][0]], result)
+        if 'walls_s' in result:
+            remember_sizes(cache_dir, {task.size_key(): float(result['walls_s'][0])})
         for i in todo[key]:
             results[i] = result
         stats.computed += 1
@@ -486,7 +533,7 @@ def run(tasks, *, workers=None, scheduler=None, client=None, executor=None, cach
                                                 for i in todo.values()])
             stats.where = executor.where
             stats.workers = len(dask_client.scheduler_info(n_workers=-1)['workers'])
-            _run_on(dask_client, tasks, todo, digests, finish, stats)
+            _run_on(dask_client, tasks, todo, digests, finish, stats, load_sizes(cache_dir))
     finally:
         if mine:
             executor.close()
@@ -494,22 +541,38 @@ def run(tasks, *, workers=None, scheduler=None, client=None, executor=None, cach
     return results, stats
 
 
-def _run_on(client, tasks, todo, digests, finish, stats):
+def _run_on(client, tasks, todo, digests, finish, stats, sizes):
+    """Run the ``todo`` fades on ``client``'s cluster, longest first, one per worker
+    thread at a time. Held back here, not queued on the scheduler: its queue gives each
+    worker ceil(1.1 x threads) tasks at once, so a fade could wait behind a long one
+    while the other worker idles."""
     from dask.distributed import as_completed
+    keys = list(todo)
+    order = iter([keys[i] for i in longest_first([tasks[todo[k][0]] for k in keys], sizes)])
     futures = {}
-    for key, idx in todo.items():
-        task = tasks[idx[0]]
+    pending = as_completed()
+
+    def submit_next():
+        key = next(order, None)
+        if key is None:
+            return
+        task = tasks[todo[key][0]]
         # pure=False with a fixed key: the scheduler keys the task by content too, and
         # the client's digest rides along so a worker with other sources refuses it.
         future = client.submit(run_task, task, digests[task.digest_kind],
                                key=f'asagao-fade-{key}', pure=False)
         futures[future] = key
+        pending.add(future)
+
     try:
-        for future in as_completed(list(futures)):
+        for _ in range(max(1, sum(client.nthreads().values()))):
+            submit_next()
+        for future in pending:
             key = futures[future]
             finish(key, future.result(), tasks[todo[key][0]].label)
-        keys = [f.key for f in futures]
-        stats.retried = sum(client.run_on_scheduler(_suspicious, keys=keys).values())
+            submit_next()
+        stats.retried = sum(client.run_on_scheduler(
+            _suspicious, keys=[f.key for f in futures]).values())
     finally:
         for future in futures:
             future.release()

@@ -134,6 +134,38 @@ def test_a_killed_workers_task_is_rerun_and_the_sweep_completes(serial, tmp_path
     _assert_bitwise_equal(results, serial[0])
 
 
+def test_every_fade_remembers_its_wall_time(serial):
+    results, _, cache = serial
+    sizes = sweep.load_sizes(cache)
+    for task, result in zip(_tasks(), results):
+        assert sizes[task.size_key()] == float(result['walls_s'][0])
+    # Whatever the sources: a core edit keeps the sizes (not the results).
+    assert _tasks()[0].size_key() != _tasks()[0].key()
+
+
+def test_a_cluster_starts_the_largest_remembered_fade_first(serial, tmp_path):
+    """Sizes remembered in the reverse of the grid's order: one worker, so the start order
+    is the submission order, must run the grid backwards; the results stay the serial
+    run's."""
+    from dask.distributed import Client, get_task_stream
+    tasks = _tasks()
+    sweep.remember_sizes(str(tmp_path), {t.size_key(): float(i) for i, t in enumerate(tasks)})
+    cluster = sweep.local_cluster(1)
+    client = Client(cluster)
+    try:
+        with get_task_stream(client) as stream:
+            results, stats = sweep.run(tasks, client=client, cache_dir=str(tmp_path),
+                                       progress=False)
+    finally:
+        client.close()
+        cluster.close()
+    started = sorted(stream.data, key=lambda t: min(s['start'] for s in t['startstops']))
+    expected = [f'asagao-fade-{t.key()}' for t in reversed(tasks)]
+    assert [t['key'] for t in started] == expected
+    assert stats.computed == 4
+    _assert_bitwise_equal(results, serial[0])
+
+
 def test_a_second_run_computes_nothing_and_an_interrupted_one_resumes(serial):
     first, _, cache = serial
     again, stats = sweep.run(_tasks(), workers=2, cache_dir=cache, progress=False)
