@@ -17,9 +17,16 @@ average before and after (the cores may be shared) and a control: the same pure-
 spin in 1 and in N processes at once, what the machine gives N processes right now. For a cluster also the span without
 its start-up, the speed-up a longer sweep approaches.
 
-Expected scaling on N cores: the measured task sizes list-scheduled in submission order on
-N workers (each task to the first free worker, as the scheduler does with one thread per
-worker), plus the measured cluster start-up; the speed-up is the serial sum over that.
+The cluster runs the fades as a rerun of the grid does: their sizes remembered (from the
+serial run of the same repeat), the largest first, one per worker at a time
+(:func:`asagao_ros.sweep.longest_first`). From dask's task stream: each worker's busy time,
+so the idle time is seen. A second control runs the sweep's own work: the median fade twice
+in one process against once in each of 2 processes at once (what the cores give this
+numeric work, which shares the memory bus and the last-level cache).
+
+Expected scaling on N cores: the measured task sizes list-scheduled on N workers (each task
+to the first free worker), largest first and in the grid's order (a first sweep of a grid),
+plus the measured cluster start-up; the speed-up is the serial sum over that.
 """
 import argparse
 import os
@@ -54,10 +61,13 @@ def serial_sweep(tasks):
     return time.perf_counter() - start, sizes
 
 
-def cluster_sweep(tasks, workers):
-    """A LocalCluster sweep of ``workers`` processes, cache off: (wall [s] with start-up,
-    start-up [s]: the processes up and each one's kernels loaded)."""
+def cluster_sweep(tasks, workers, sizes):
+    """A LocalCluster sweep of ``workers`` processes, cache off, the fades' ``sizes`` [s]
+    remembered: (wall [s] with start-up, start-up [s]: the processes up and each one's
+    kernels loaded, {worker: busy [s]} computing fades)."""
+    from dask.distributed import get_task_stream
     with tempfile.TemporaryDirectory() as cache:
+        sweep.remember_sizes(cache, {t.size_key(): s for t, s in zip(tasks, sizes)})
         start = time.perf_counter()
         with sweep.Executor(workers=workers) as executor:
             client = executor.client(warm=[(tasks[0].config.solver, False)])
@@ -65,10 +75,15 @@ def cluster_sweep(tasks, workers):
             # so that the start-up is counted apart from the fades.
             client.run(sweep._warm_up, tasks[0].config.solver, False)
             startup = time.perf_counter() - start
-            _, stats = sweep.run(tasks, executor=executor, cache_dir=cache,
-                                 use_cache=False, progress=False)
+            with get_task_stream(client) as stream:
+                _, stats = sweep.run(tasks, executor=executor, cache_dir=cache,
+                                     use_cache=False, progress=False)
         assert stats.computed == len(tasks) and stats.workers == workers
-        return time.perf_counter() - start, startup
+        busy = {}
+        for t in stream.data:
+            busy[t['worker']] = busy.get(t['worker'], 0.0) + sum(
+                s['stop'] - s['start'] for s in t['startstops'] if s['action'] == 'compute')
+        return time.perf_counter() - start, startup, busy
 
 
 def _spin(count):
@@ -96,6 +111,42 @@ def machine_parallelism(processes, count=5_000_000):
     return serial / parallel
 
 
+_BARRIER = None
+
+
+def _init_worker(solver, barrier):
+    global _BARRIER
+    sweep._warm_up(solver, False)
+    _BARRIER = barrier
+
+
+def _fade_times(task, copies, together):
+    """Wall time [s] of ``copies`` fades of ``task`` here; ``together``: started at once
+    with the other processes (a barrier), so none runs alone while another warms up."""
+    if together:
+        _BARRIER.wait()
+    start = time.perf_counter()
+    for _ in range(copies):
+        sweep.run_task(task)
+    return time.perf_counter() - start
+
+
+def workload_parallelism(task, processes):
+    """The control of the sweep's own work: ``task`` run ``processes`` times one after the
+    other in one process against once in each of ``processes`` processes at once (1.0:
+    no parallelism for this work, ``processes``: all of it). Every process has loaded the
+    kernels before anything is timed."""
+    import multiprocessing
+    context = multiprocessing.get_context('spawn')
+    barrier = context.Barrier(processes)
+    with context.Pool(processes, initializer=_init_worker,
+                      initargs=(task.config.solver, barrier)) as pool:
+        serial = pool.apply(_fade_times, (task, processes, False))
+        parallel = max(pool.starmap(_fade_times, [(task, 1, True)] * processes,
+                                    chunksize=1))
+    return serial / parallel
+
+
 def list_schedule(sizes, workers):
     """Makespan [s] of ``sizes`` run in order on ``workers`` workers, each task to the
     first worker that is free."""
@@ -107,11 +158,13 @@ def list_schedule(sizes, workers):
 
 
 def expected_scaling(sizes, startup, counts):
-    """{N: (expected wall [s], speed-up over the serial sum)} for the worker counts."""
+    """{N: (expected wall [s], speed-up over the serial sum)} for the worker counts, the
+    tasks largest first."""
     total = sum(sizes)
+    ordered = sorted(sizes, reverse=True)
     out = {}
     for n in counts:
-        wall = total if n == 1 else list_schedule(sizes, n) + startup
+        wall = total if n == 1 else list_schedule(ordered, n) + startup
         out[n] = (wall, total / wall)
     return out
 
@@ -137,7 +190,10 @@ def main(argv=None):
     sweep.run_task(tasks[0])
     walls = {n: [] for n in counts}
     spans = {n: [] for n in counts}
-    startups, sizes = [], None
+    startups, sizes, idle = [], None, {n: [] for n in counts if n > 1}
+    # The cluster needs the sizes a rerun would remember: a serial sweep first if none.
+    if 1 not in counts:
+        _, sizes = serial_sweep(tasks)
     for _ in range(args.repeats):
         for n in counts:
             if n == 1:
@@ -145,8 +201,10 @@ def main(argv=None):
                 sizes = sizes_now if sizes is None else [
                     min(a, b) for a, b in zip(sizes, sizes_now)]
             else:
-                wall, startup = cluster_sweep(tasks, n)
+                wall, startup, busy = cluster_sweep(tasks, n, sizes)
                 startups.append(startup)
+                # Worker-seconds with no fade running, between start-up and the end.
+                idle[n].append(n * (wall - startup) - sum(busy.values()))
             walls[n].append(wall)
             spans[n].append(wall - (startup if n > 1 else 0.0))
             if not args.json:
@@ -155,12 +213,16 @@ def main(argv=None):
     load_after = _common.machine_load()
     if most > 1:
         control.append(machine_parallelism(most))
+    median_task = tasks[sorted(range(len(tasks)), key=sizes.__getitem__)[len(tasks) // 2]]
+    workload = workload_parallelism(median_task, most) if most > 1 else None
     medians = {n: statistics.median(w) for n, w in walls.items()}
     span_medians = {n: statistics.median(w) for n, w in spans.items()}
     startup = statistics.median(startups) if startups else 0.0
     if sizes is None:
         _, sizes = serial_sweep(tasks)
     expected = expected_scaling(sizes, startup, sorted({1, 2, 4, 8, 16, len(tasks)}))
+    first_sweep = {n: sum(sizes) / (list_schedule(sizes, n) + startup)
+                   for n in counts if n > 1}
     base = medians.get(1)
     result = {
         'scene': args.scene, 'grid': list(args.grid), 'tasks': len(tasks),
@@ -175,7 +237,11 @@ def main(argv=None):
         'cluster_startup_s': startup,
         'task_s': {'min': min(sizes), 'median': statistics.median(sizes), 'max': max(sizes),
                    'sum': sum(sizes)},
+        'idle_worker_s': {str(n): statistics.median(v) for n, v in idle.items()},
         'expected': {str(n): {'wall_s': w, 'speedup': s} for n, (w, s) in expected.items()},
+        'expected_in_grid_order': {str(n): v for n, v in first_sweep.items()},
+        'workload_parallelism': {'processes': most, 'task': median_task.label,
+                                 'speedup': workload},
         'load_before': load_before, 'load_after': load_after, 'cpu': _common.cpu_name(),
         'machine_parallelism': {'processes': most, 'before': control[0] if control else None,
                                 'after': control[-1] if control else None},
@@ -190,18 +256,24 @@ def main(argv=None):
     if control:
         print(f'  control: {most} spinning processes ran {control[0]:.2f}x / {control[-1]:.2f}x '
               'as fast as one (before / after)')
+        print(f'  control: the median fade ({median_task.label}) in {most} processes at once '
+              f'ran {workload:.2f}x as fast as one after the other')
     for n in counts:
         label = 'serial' if n == 1 else f'LocalCluster {n}'
         ratio = f"  {result['speedup_over_serial'][str(n)]:.2f}x" if base else ''
         span = (f"   without start-up {span_medians[n]:8.2f} s  "
                 f"{result['span_speedup_over_serial'][str(n)]:.2f}x") if base and n > 1 else ''
-        print(f'  {label:16s} {medians[n]:8.2f} s{ratio}{span}')
+        idle_s = (f"   idle {result['idle_worker_s'][str(n)]:.1f} worker-s"
+                  if n > 1 else '')
+        print(f'  {label:16s} {medians[n]:8.2f} s{ratio}{span}{idle_s}')
     t = result['task_s']
     print(f"task sizes {t['min']:.2f} / {t['median']:.2f} / {t['max']:.2f} s (min / median "
           f"/ max), {t['sum']:.1f} s in all; cluster start-up {startup:.2f} s")
-    print('expected on N cores (list scheduling of these tasks + start-up):')
+    print('expected on N cores (these tasks list-scheduled largest first + start-up):')
     for n, (wall, speedup) in expected.items():
         print(f'  N {n:3d}: {wall:8.2f} s  {speedup:5.2f}x')
+    for n, speedup in first_sweep.items():
+        print(f'  in the grid\'s order (a first sweep), N {n}: {speedup:.2f}x')
 
 
 if __name__ == '__main__':
