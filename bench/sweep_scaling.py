@@ -14,8 +14,8 @@ user waits for it.
 Each mode is timed ``--repeats`` times, modes interleaved so that a change of the
 machine's load hits all alike; the medians and their ratio are reported, with the load
 average before and after (the cores may be shared) and a control: the same pure-Python
-spin in 1 and in N processes at once, what the machine gives N processes right now. For a cluster also the span without
-its start-up, the speed-up a longer sweep approaches.
+spin in 1 and in N processes at once, what the machine gives N processes right now. For a
+cluster also the span without its start-up, the speed-up a longer sweep approaches.
 
 The cluster runs the fades as a rerun of the grid does: their sizes remembered (from the
 serial run of the same repeat), the largest first, one per worker at a time
