@@ -90,10 +90,11 @@ fig9: venv
 day-pictures: venv
 	$(PY) -m asagao_ros.frames --params params/day.yaml --output-dir msg_docs/img/day --hours=-2,-1,0,2.5,5 --montage day.png
 
-# The fading atlas (msg_docs/atlas.md, img/atlas-*.png): a gamma_i x gamma_o grid of the
-# pillar and the flower at the rest state, one Dask worker per core, cached by content.
+# The fading atlas (msg_docs/atlas.md, img/atlas-*.png): the 6 x 4 gamma_i x gamma_o grid
+# of the pillar and the flower at the rest state, one Dask worker per core, cached by
+# content (about 35 min on 2 cores the first time; a rerun computes only what changed).
 atlas: venv
-	nice -n 10 $(PY) -m asagao_ros.atlas --flower-grid 3x2
+	nice -n 10 $(PY) -m asagao_ros.atlas --scene both --grid 6x4
 
 # The core's short step against NumPy and Warp, and its IPC contact against IPC Toolkit
 # (bench-only extras, pinned).
