@@ -15,7 +15,9 @@ task order:
       dask worker tcp://HOST:8786 --nthreads 1 --nworkers CORES    # every machine
       python -m asagao_ros.atlas --scheduler tcp://HOST:8786
 
-  (one thread per worker so each fade's wall time is its own).
+  (one thread per worker so each fade's wall time is its own). Give those workers a dask
+  config file with ``distributed: nanny: pre-spawn-environ: MALLOC_TRIM_THRESHOLD_: null``
+  (YAML), as :func:`local_cluster` does: the nanny's default costs these fades about 30 %.
 
 On workers the fades run longest first: the sweep remembers each fade's wall time in
 ``sizes.json`` of the cache folder (keyed by the task without the sources' digest, so an
@@ -411,13 +413,19 @@ def local_cluster(workers):
     (scheduler and workers), without a dashboard."""
     import logging
 
+    import dask
     from dask.distributed import LocalCluster
     # The scheduler's HTTP server (health routes only, the dashboard is off) on a free
-    # loopback port, not 8787: two sweeps at once do not collide.
-    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                        host='127.0.0.1', scheduler_port=0, dashboard_address=None,
-                        scheduler_kwargs={'dashboard_address': '127.0.0.1:0'},
-                        silence_logs=logging.ERROR)
+    # loopback port, not 8787: two sweeps at once do not collide. The nanny's
+    # MALLOC_TRIM_THRESHOLD_=65536 is dropped: setting it also pins glibc's mmap threshold
+    # at 128 KiB, so every large array of a Newton iteration is a fresh mmap with its page
+    # faults (two flower fades at once took 29 s each against 21 s; bench/sweep_scaling).
+    # The nanny reads it when made, so a restarted worker keeps it off too.
+    with dask.config.set({'distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_': None}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            host='127.0.0.1', scheduler_port=0, dashboard_address=None,
+                            scheduler_kwargs={'dashboard_address': '127.0.0.1:0'},
+                            silence_logs=logging.ERROR)
 
 
 class Executor:

@@ -126,6 +126,11 @@ def test_a_killed_workers_task_is_rerun_and_the_sweep_completes(serial, tmp_path
         thread.join(timeout=120)
         assert not thread.is_alive()
         results, stats = out['run']
+        # The restarted worker too runs without the nanny's MALLOC_TRIM_THRESHOLD_ (which
+        # costs these fades about 30 %, see sweep.local_cluster).
+        client.wait_for_workers(2, timeout=60)
+        envs = client.run(os.environ.get, 'MALLOC_TRIM_THRESHOLD_')
+        assert len(envs) == 2 and set(envs.values()) == {None}, envs
     finally:
         client.close()
         cluster.close()
