@@ -2,6 +2,7 @@
 expected scaling on N cores from the measured task sizes.
 
     python bench/sweep_scaling.py [--scene pillar] [--grid 6x4] [--end-hours 5]
+                                  [--gamma-inner-range LO HI] [--gamma-outer-range LO HI]
                                   [--workers 1,2] [--repeats 3] [--json]
 
 The sweep is an atlas grid (:mod:`asagao_ros.atlas`: gamma_i x gamma_o over its ranges,
@@ -40,11 +41,13 @@ import _common
 from asagao_ros import atlas, sweep  # noqa: E402
 
 
-def grid_tasks(scene, grid, end_h):
-    """The atlas tasks of ``scene`` on a ``grid`` (gamma_i count, gamma_o count)."""
+def grid_tasks(scene, grid, end_h, inner_range=atlas.GAMMA_INNER_RANGE,
+               outer_range=atlas.GAMMA_OUTER_RANGE):
+    """The atlas tasks of ``scene`` on a ``grid`` (gamma_i count, gamma_o count) over the
+    gamma ranges (default the atlas's)."""
     config = atlas.scene_config(scene)
-    inner = atlas.grid_values(grid[0], *atlas.GAMMA_INNER_RANGE)
-    outer = atlas.grid_values(grid[1], *atlas.GAMMA_OUTER_RANGE)
+    inner = atlas.grid_values(grid[0], *inner_range)
+    outer = atlas.grid_values(grid[1], *outer_range)
     return atlas.atlas_tasks(config, inner, outer, end_h)
 
 
@@ -176,13 +179,18 @@ def main(argv=None):
                         metavar='IxO')
     parser.add_argument('--end-hours', type=float, default=None,
                         help='plant time of each fade [h] (default the whole fade)')
+    parser.add_argument('--gamma-inner-range', type=float, nargs=2, metavar=('LO', 'HI'),
+                        default=atlas.GAMMA_INNER_RANGE)
+    parser.add_argument('--gamma-outer-range', type=float, nargs=2, metavar=('LO', 'HI'),
+                        default=atlas.GAMMA_OUTER_RANGE)
     parser.add_argument('--workers', default='1,2',
                         help='comma-separated worker counts (1: serial)')
     parser.add_argument('--repeats', type=int, default=3)
     parser.add_argument('--json', action='store_true')
     args = parser.parse_args(argv)
     counts = [int(v) for v in args.workers.split(',')]
-    tasks = grid_tasks(args.scene, args.grid, args.end_hours)
+    tasks = grid_tasks(args.scene, args.grid, args.end_hours, args.gamma_inner_range,
+                       args.gamma_outer_range)
     load_before = _common.machine_load()
     most = max(counts)
     control = [machine_parallelism(most)] if most > 1 else []
@@ -231,6 +239,10 @@ def main(argv=None):
         'walls_s': {str(n): w for n, w in walls.items()},
         'median_s': {str(n): m for n, m in medians.items()},
         'speedup_over_serial': {str(n): base / m for n, m in medians.items()} if base else {},
+        # Each repeat's serial and cluster runs are neighbours in time: the median of
+        # their ratios is the least touched by a drifting load.
+        'paired_speedup_median': {str(n): statistics.median(
+            a / b for a, b in zip(walls[1], w)) for n, w in walls.items()} if base else {},
         'span_median_s': {str(n): m for n, m in span_medians.items()},
         'span_speedup_over_serial': {str(n): base / m for n, m in span_medians.items()}
         if base else {},
@@ -265,7 +277,9 @@ def main(argv=None):
                 f"{result['span_speedup_over_serial'][str(n)]:.2f}x") if base and n > 1 else ''
         idle_s = (f"   idle {result['idle_worker_s'][str(n)]:.1f} worker-s"
                   if n > 1 else '')
-        print(f'  {label:16s} {medians[n]:8.2f} s{ratio}{span}{idle_s}')
+        paired = (f"   each repeat's ratio, median {result['paired_speedup_median'][str(n)]:.2f}x"
+                  if base and n > 1 else '')
+        print(f'  {label:16s} {medians[n]:8.2f} s{ratio}{span}{idle_s}{paired}')
     t = result['task_s']
     print(f"task sizes {t['min']:.2f} / {t['median']:.2f} / {t['max']:.2f} s (min / median "
           f"/ max), {t['sum']:.1f} s in all; cluster start-up {startup:.2f} s")
