@@ -512,6 +512,7 @@ def run(tasks, *, workers=None, scheduler=None, client=None, executor=None, cach
             todo.setdefault(keys[i], []).append(i)
     stats = SweepStats(tasks=len(tasks), cached=len(tasks) - sum(map(len, todo.values())))
     bar = Progress(len(tasks), done=stats.cached, stream=stream, enabled=progress)
+    learned = {}    # {size key: wall [s]} of the fades computed now, written once at the end
 
     def finish(key, result, label):
         task = tasks[todo[key][0]]
@@ -519,7 +520,7 @@ def run(tasks, *, workers=None, scheduler=None, client=None, executor=None, cach
                       family_key=np.asarray(task.family_key(digests[task.digest_kind])))
         store_result(paths[todo[key][0]], result)
         if 'walls_s' in result:
-            remember_sizes(cache_dir, {task.size_key(): float(result['walls_s'][0])})
+            learned[task.size_key()] = float(result['walls_s'][0])
         for i in todo[key]:
             results[i] = result
         stats.computed += 1
@@ -543,6 +544,9 @@ def run(tasks, *, workers=None, scheduler=None, client=None, executor=None, cach
             stats.workers = len(dask_client.scheduler_info(n_workers=-1)['workers'])
             _run_on(dask_client, tasks, todo, digests, finish, stats, load_sizes(cache_dir))
     finally:
+        # Also when interrupted: the fades that finished order the resumed sweep.
+        if learned:
+            remember_sizes(cache_dir, learned)
         if mine:
             executor.close()
     stats.wall_s = time.perf_counter() - start

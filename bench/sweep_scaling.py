@@ -188,6 +188,8 @@ def main(argv=None):
     parser.add_argument('--repeats', type=int, default=3)
     parser.add_argument('--json', action='store_true')
     args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error('--repeats must be >= 1')
     counts = [int(v) for v in args.workers.split(',')]
     tasks = grid_tasks(args.scene, args.grid, args.end_hours, args.gamma_inner_range,
                        args.gamma_outer_range)
@@ -226,8 +228,6 @@ def main(argv=None):
     medians = {n: statistics.median(w) for n, w in walls.items()}
     span_medians = {n: statistics.median(w) for n, w in spans.items()}
     startup = statistics.median(startups) if startups else 0.0
-    if sizes is None:
-        _, sizes = serial_sweep(tasks)
     expected = expected_scaling(sizes, startup, sorted({1, 2, 4, 8, 16, len(tasks)}))
     first_sweep = {n: sum(sizes) / (list_schedule(sizes, n) + startup)
                    for n in counts if n > 1}
