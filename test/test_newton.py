@@ -224,30 +224,51 @@ def test_broad_phase_misses_no_overlapping_box_pair_on_random_meshes():
         assert {tuple(sorted(p)) for p in ee} == want_ee and len(ee) == len(want_ee)
 
 
-def test_sparse_solve_matches_a_dense_solve_and_refuses_an_indefinite_matrix():
-    """The flower's linear solve (SuperLU, symmetric mode): the CSC built from duplicated
-    triplets is the summed matrix, its solution is the dense one, and a matrix with one
-    negative eigenvalue is reported as not positive definite, at any shift below it."""
+def test_block_cholesky_matches_a_dense_solve_and_refuses_an_indefinite_matrix():
+    """The flower's linear solve (3 x 3 node blocks, L D L^T in a fill-reducing order):
+    block triplets with duplicates, in scrambled order, sum to the matrix; its solution
+    is the dense one; a matrix with one negative eigenvalue is refused at any shift below
+    it and accepted above."""
     rng = np.random.default_rng(3)
-    n = 60
-    q, _ = np.linalg.qr(rng.normal(size=(n, n)))
-    eig = np.linspace(1.0, 50.0, n)
-    eig[7] = -2.0
-    dense = (q * eig) @ q.T
+    nodes = 40
+    n = 3 * nodes
+    # A sparse node graph (a ring with chords), SPD blocks on it, one negative mode.
+    pairs = [(i, (i + 1) % nodes) for i in range(nodes)] + [(i, (i + 7) % nodes)
+                                                            for i in range(0, nodes, 3)]
+    dense = np.zeros((n, n))
+    for i, j in pairs:
+        g = rng.normal(size=(3, 3))
+        block = g @ g.T
+        for a, b, sign in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
+            dense[3 * a:3 * a + 3, 3 * b:3 * b + 3] += sign * block
+    w, v = np.linalg.eigh(dense)
+    w = np.maximum(w, 0.0) + 1.0
+    w[0] = -2.0
+    dense = (v * w) @ v.T
     dense = 0.5 * (dense + dense.T)
-    rows, cols = np.nonzero(np.ones((n, n)))
-    # Each entry split into two duplicates, in scrambled order.
-    order = rng.permutation(2 * rows.size)
-    r = np.r_[rows, rows][order]
-    c = np.r_[cols, cols][order]
-    v = np.r_[0.25 * dense[rows, cols], 0.75 * dense[rows, cols]][order]
-    indptr, indices, data, diag = newton._csc(n, r, c, v)
-    assert np.all(np.diff(indptr) == n) and np.all(np.diff(indices.reshape(n, n), axis=1) > 0)
-    rhs = rng.normal(size=n)
-    assert newton._sparse_spd_solve(n, indptr, indices, data, diag, 1.9, rhs) is None
-    p = newton._sparse_spd_solve(n, indptr, indices, data, diag, 2.5, rhs)
-    assert p is not None
-    np.testing.assert_allclose(p, np.linalg.solve(dense + 2.5 * np.eye(n), rhs), rtol=1e-9)
+    rank = newton.block_cholesky.fill_reducing_rank(nodes, *np.array(pairs).T)
+    assert sorted(rank) == list(range(nodes))
+    rows, cols, vals = [], [], []
+    for p in range(nodes):
+        for q in range(nodes):
+            block = dense[3 * p:3 * p + 3, 3 * q:3 * q + 3]
+            if rank[p] <= rank[q]:
+                for part in (0.25, 0.75):   # each block split into two duplicates
+                    rows.append(rank[p])
+                    cols.append(rank[q])
+                    vals.append(part * block)
+    order = rng.permutation(len(rows))
+    matrix = newton.block_cholesky.BlockMatrix(
+        nodes, np.array(rows)[order], np.array(cols)[order], np.array(vals)[order])
+    rhs = rng.normal(size=(nodes, 3))
+    permuted = np.empty_like(rhs)
+    permuted[rank] = rhs
+    assert matrix.solve_shifted(1.9, permuted) is None
+    solution = matrix.solve_shifted(2.1, permuted)
+    assert solution is not None
+    np.testing.assert_allclose(solution[rank].ravel(),
+                               np.linalg.solve(dense + 2.1 * np.eye(n), rhs.ravel()),
+                               rtol=1e-9, atol=1e-12)
 
 
 def test_a_long_step_in_one_iteration_slices_rests_where_one_call_rests():

@@ -36,8 +36,8 @@ def test_params_files_become_the_configs_the_node_would_run():
 
 def test_the_sparse_newton_branch_is_taken_while_forced_and_only_then(monkeypatch):
     calls = []
-    real = newton._csc
-    monkeypatch.setattr(newton, '_csc', lambda *args: calls.append(1) or real(*args))
+    real = newton._block_triplets
+    monkeypatch.setattr(newton, '_block_triplets', lambda *args: calls.append(1) or real(*args))
     sim = Simulation(SimConfig(solver='newton', **warmup.TINY_SCENES[0]))
     sim.long_step(max_short_steps=3)
     assert not calls                      # a tiny scene is always factored in its band

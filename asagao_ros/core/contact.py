@@ -200,24 +200,30 @@ def _boxes(x, dx, elements, pad):
 
 
 @njit(cache=True)
-def _overlap(lo, hi, i, lo2, hi2, j):
-    return (lo[i, 0] <= hi2[j, 0] and lo2[j, 0] <= hi[i, 0] and lo[i, 1] <= hi2[j, 1]
-            and lo2[j, 1] <= hi[i, 1] and lo[i, 2] <= hi2[j, 2] and lo2[j, 2] <= hi[i, 2])
-
-
-@njit(cache=True)
-def _shares(a, b):
-    for i in range(a.shape[0]):
-        for j in range(b.shape[0]):
-            if a[i] == b[j]:
-                return True
-    return False
-
-
-@njit(cache=True)
 def _cell_index(value, origin, inv_h, dim):
     c = int((value - origin) * inv_h)
     return min(max(c, 0), dim - 1)
+
+
+@njit(cache=True)
+def _bin_boxes(lo, hi, o0, o1, o2, inv_h, d0, d1, d2, start, items, fill):
+    """Count (``items`` None) or place every box's index into the grid cells it touches."""
+    for q in range(lo.shape[0]):
+        x0 = _cell_index(lo[q, 0], o0, inv_h, d0)
+        x1 = _cell_index(hi[q, 0], o0, inv_h, d0)
+        y0 = _cell_index(lo[q, 1], o1, inv_h, d1)
+        y1 = _cell_index(hi[q, 1], o1, inv_h, d1)
+        z0 = _cell_index(lo[q, 2], o2, inv_h, d2)
+        z1 = _cell_index(hi[q, 2], o2, inv_h, d2)
+        for cx in range(x0, x1 + 1):
+            for cy in range(y0, y1 + 1):
+                for cz in range(z0, z1 + 1):
+                    c = (cx * d1 + cy) * d2 + cz
+                    if fill.shape[0] == 0:
+                        start[c + 1] += 1
+                    else:
+                        items[fill[c]] = q
+                        fill[c] += 1
 
 
 @njit(cache=True)
@@ -227,15 +233,18 @@ def _grid_pairs(ids_a, lo_a, hi_a, elem_a, ids_b, lo_b, hi_b, elem_b, skip_b, ou
     and a pair is kept only in the cell holding the low corner of the two boxes'
     intersection, so it is found once. A pair whose b element is in ``skip_b`` with an
     id <= a's is left out (it is found the other way round when both sides are the same
-    set)."""
+    set). Scalars, not small arrays, hold the grid and the a box: measured 7x faster on
+    the flower (15 against 107 ms for its edge-edge candidates), the same pairs in the
+    same order."""
     na, nb = lo_a.shape[0], lo_b.shape[0]
     if na == 0 or nb == 0:
         return count
-    origin = np.empty(3)
-    top = np.empty(3)
-    for a in range(3):
-        origin[a] = min(lo_a[:, a].min(), lo_b[:, a].min())
-        top[a] = max(hi_a[:, a].max(), hi_b[:, a].max())
+    o0 = min(lo_a[:, 0].min(), lo_b[:, 0].min())
+    o1 = min(lo_a[:, 1].min(), lo_b[:, 1].min())
+    o2 = min(lo_a[:, 2].min(), lo_b[:, 2].min())
+    t0 = max(hi_a[:, 0].max(), hi_b[:, 0].max())
+    t1 = max(hi_a[:, 1].max(), hi_b[:, 1].max())
+    t2 = max(hi_a[:, 2].max(), hi_b[:, 2].max())
     # Cells twice the mean box extent: a long box spans several cells, most span one or two.
     h = 0.0
     for q in range(nb):
@@ -243,60 +252,54 @@ def _grid_pairs(ids_a, lo_a, hi_a, elem_a, ids_b, lo_b, hi_b, elem_b, skip_b, ou
     h = max(2.0 * h / nb, 1e-12)
     # A far-flung node makes the scene huge: grow the cells until there are few of them.
     while True:
-        dims = np.empty(3, np.int64)
-        for a in range(3):
-            dims[a] = int((top[a] - origin[a]) / h) + 1
-        if dims[0] * dims[1] * dims[2] <= 8 * (na + nb) + 64:
+        d0 = int((t0 - o0) / h) + 1
+        d1 = int((t1 - o1) / h) + 1
+        d2 = int((t2 - o2) / h) + 1
+        if d0 * d1 * d2 <= 8 * (na + nb) + 64:
             break
         h *= 2.0
     inv_h = 1.0 / h
-    cells = dims[0] * dims[1] * dims[2]
+    cells = d0 * d1 * d2
     start = np.zeros(cells + 1, np.int64)
-    for pass_ in range(2):
-        if pass_ == 1:
-            for c in range(cells):
-                start[c + 1] += start[c]
-            fill = start[:-1].copy()
-            items = np.empty(start[cells], np.int64)
-        for q in range(nb):
-            x0 = _cell_index(lo_b[q, 0], origin[0], inv_h, dims[0])
-            x1 = _cell_index(hi_b[q, 0], origin[0], inv_h, dims[0])
-            y0 = _cell_index(lo_b[q, 1], origin[1], inv_h, dims[1])
-            y1 = _cell_index(hi_b[q, 1], origin[1], inv_h, dims[1])
-            z0 = _cell_index(lo_b[q, 2], origin[2], inv_h, dims[2])
-            z1 = _cell_index(hi_b[q, 2], origin[2], inv_h, dims[2])
-            for cx in range(x0, x1 + 1):
-                for cy in range(y0, y1 + 1):
-                    for cz in range(z0, z1 + 1):
-                        c = (cx * dims[1] + cy) * dims[2] + cz
-                        if pass_ == 0:
-                            start[c + 1] += 1
-                        else:
-                            items[fill[c]] = q
-                            fill[c] += 1
+    none = np.zeros(0, np.int64)
+    _bin_boxes(lo_b, hi_b, o0, o1, o2, inv_h, d0, d1, d2, start, none, none)
+    for c in range(cells):
+        start[c + 1] += start[c]
+    items = np.empty(start[cells], np.int64)
+    _bin_boxes(lo_b, hi_b, o0, o1, o2, inv_h, d0, d1, d2, start, items, start[:-1].copy())
+    ka = elem_a.shape[1]
+    kb = elem_b.shape[1]
     for p in range(na):
-        x0 = _cell_index(lo_a[p, 0], origin[0], inv_h, dims[0])
-        x1 = _cell_index(hi_a[p, 0], origin[0], inv_h, dims[0])
-        y0 = _cell_index(lo_a[p, 1], origin[1], inv_h, dims[1])
-        y1 = _cell_index(hi_a[p, 1], origin[1], inv_h, dims[1])
-        z0 = _cell_index(lo_a[p, 2], origin[2], inv_h, dims[2])
-        z1 = _cell_index(hi_a[p, 2], origin[2], inv_h, dims[2])
+        la0, la1, la2 = lo_a[p, 0], lo_a[p, 1], lo_a[p, 2]
+        ha0, ha1, ha2 = hi_a[p, 0], hi_a[p, 1], hi_a[p, 2]
+        x0 = _cell_index(la0, o0, inv_h, d0)
+        x1 = _cell_index(ha0, o0, inv_h, d0)
+        y0 = _cell_index(la1, o1, inv_h, d1)
+        y1 = _cell_index(ha1, o1, inv_h, d1)
+        z0 = _cell_index(la2, o2, inv_h, d2)
+        z1 = _cell_index(ha2, o2, inv_h, d2)
+        a = ids_a[p]
         for cx in range(x0, x1 + 1):
             for cy in range(y0, y1 + 1):
                 for cz in range(z0, z1 + 1):
-                    c = (cx * dims[1] + cy) * dims[2] + cz
+                    c = (cx * d1 + cy) * d2 + cz
                     for k in range(start[c], start[c + 1]):
                         q = items[k]
-                        if not _overlap(lo_a, hi_a, p, lo_b, hi_b, q):
+                        if (la0 > hi_b[q, 0] or lo_b[q, 0] > ha0 or la1 > hi_b[q, 1]
+                                or lo_b[q, 1] > ha1 or la2 > hi_b[q, 2] or lo_b[q, 2] > ha2):
                             continue
-                        if (_cell_index(max(lo_a[p, 0], lo_b[q, 0]), origin[0], inv_h, dims[0]) != cx
-                                or _cell_index(max(lo_a[p, 1], lo_b[q, 1]), origin[1], inv_h, dims[1]) != cy
-                                or _cell_index(max(lo_a[p, 2], lo_b[q, 2]), origin[2], inv_h, dims[2]) != cz):
+                        if (_cell_index(max(la0, lo_b[q, 0]), o0, inv_h, d0) != cx
+                                or _cell_index(max(la1, lo_b[q, 1]), o1, inv_h, d1) != cy
+                                or _cell_index(max(la2, lo_b[q, 2]), o2, inv_h, d2) != cz):
                             continue
-                        a, b = ids_a[p], ids_b[q]
+                        b = ids_b[q]
                         if skip_b[b] and b <= a:
                             continue
-                        if _shares(elem_a[a], elem_b[b]):
+                        shared = False
+                        for u in range(ka):
+                            for v in range(kb):
+                                shared = shared or elem_a[a, u] == elem_b[b, v]
+                        if shared:
                             continue
                         if count < out.shape[0]:
                             out[count, 0] = a

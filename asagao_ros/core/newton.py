@@ -29,7 +29,10 @@ over the free nodes' positions. This module finds it by Newton's method:
   spring and cell in a narrow band, factored by LAPACK's banded Cholesky. Contacts that
   join nodes far apart in that order (a petal curled onto itself) widen the band of a
   small system (a pillar); a larger one (the flower) is then factored as a sparse matrix
-  by SuperLU in symmetric mode (L D L^T, whose pivots show whether it is definite).
+  of 3 x 3 node blocks in a fill-reducing order (:mod:`.block_cholesky`: L D L^T, which
+  stops at the first pivot block that is not definite). Measured on the flower's
+  contact states against SuperLU (scalar, symmetric mode), which it replaced: 4-10 ms
+  against 28-37 ms a factorization, the same solutions to 1e-10.
 - Line search: the step is cut by continuous collision detection (no iterate ever
   crosses), then halved until the energy decreases (Armijo); a tet whose volume would
   change sign has infinite energy, so no iterate inverts a cell either.
@@ -47,14 +50,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
-import scipy.sparse
-import scipy.sparse.linalg
 from numba import njit
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 from threadpoolctl import ThreadpoolController
 
-from . import contact
+from . import block_cholesky, contact
 from .kernels import spring_energy
 
 ARMIJO_C = 1e-4
@@ -80,14 +81,17 @@ class RestProblem:
     numbering, the contact surface and the tets whose volume is guarded.
 
     ``node_rank`` [node_count] int64: position of a free node in the band order, -1 for
-    a fixed node. ``bandwidth``: of the DOF band (3 per node). ``mesh``: (vertices, edges,
-    triangles) of :func:`contact.surface_mesh`. ``tets`` [k, 4] int32 and
-    ``tet_volume0`` [k] m^3 (signed, at the bloom).
+    a fixed node. ``bandwidth``: of the DOF band (3 per node). ``spring_pairs`` [k, 2]
+    int64: the free nodes' spring graph in band positions (the sparse factorization's
+    ordering starts from it). ``mesh``: (vertices, edges, triangles) of
+    :func:`contact.surface_mesh`. ``tets`` [k, 4] int32 and ``tet_volume0`` [k] m^3
+    (signed, at the bloom).
     """
 
     free_mask: np.ndarray
     node_rank: np.ndarray
     bandwidth: int
+    spring_pairs: np.ndarray
     mesh: tuple
     tets: np.ndarray
     tet_volume0: np.ndarray
@@ -116,11 +120,14 @@ def build_problem(*, free_mask, spring_i, spring_j, triangles, cells, cell_tets,
     rank = -np.ones(free_mask.shape[0], np.int64)
     rank[free[order]] = np.arange(n)
     node_band = int(np.max(np.abs(rank[spring_i[keep]] - rank[spring_j[keep]]), initial=0))
+    pairs = np.unique(np.sort(np.c_[rank[spring_i[keep]], rank[spring_j[keep]]], axis=1),
+                      axis=0)
     moving = free_mask[cells].any(axis=1)
     tets = np.ascontiguousarray(cells[moving][:, cell_tets].reshape(-1, 4), dtype=np.int32)
     # Every cell is fully connected by springs, so its tets lie within the spring band.
     volume0 = tet_volumes(reference_positions, tets)
     return RestProblem(free_mask=free_mask, node_rank=rank, bandwidth=3 * node_band + 2,
+                       spring_pairs=np.ascontiguousarray(pairs, dtype=np.int64),
                        mesh=contact.surface_mesh(triangles), tets=tets,
                        tet_volume0=np.ascontiguousarray(volume0))
 
@@ -394,107 +401,57 @@ def _assemble(ab, rank, spring_i, spring_j, blocks, term_nodes, term_blocks, ter
 
 
 @njit(cache=True)
-def _triplets(rank, spring_i, spring_j, blocks, term_nodes, term_blocks, term_count,
-              floor_diag):
-    """The Hessian [N/m] as (row, column, value) triplets in band-order DOFs, both
-    triangles, duplicates not summed; every diagonal entry is present."""
-    n_nodes = rank.shape[0]
-    cap = 36 * spring_i.shape[0] + 144 * term_count + 3 * n_nodes
+def _block_triplets(rank, spring_i, spring_j, blocks, term_nodes, term_blocks, term_count,
+                    floor_diag):
+    """The Hessian [N/m] as upper-triangle 3 x 3 block triplets (row <= column in the
+    order ``rank``; duplicates not summed) for :class:`.block_cholesky.BlockMatrix`."""
+    cap = 3 * spring_i.shape[0] + 10 * term_count + rank.shape[0]
     rows = np.empty(cap, np.int64)
     cols = np.empty(cap, np.int64)
-    vals = np.empty(cap)
+    vals = np.empty((cap, 3, 3))
     k = 0
     for s in range(spring_i.shape[0]):
         ri = rank[spring_i[s]]
         rj = rank[spring_j[s]]
-        for case in range(4):
-            p = ri if case == 0 or case == 2 else rj
-            q = ri if case == 0 or case == 3 else rj
-            sign = 1.0 if case < 2 else -1.0
+        for case in range(3):
+            p = ri if case != 1 else rj
+            q = rj if case != 0 else ri
             if p < 0 or q < 0:
                 continue
+            sign = -1.0 if case == 2 else 1.0
+            rows[k] = min(p, q)
+            cols[k] = max(p, q)
             for r in range(3):
                 for c in range(3):
-                    rows[k] = 3 * p + r
-                    cols[k] = 3 * q + c
-                    vals[k] = sign * blocks[s, r, c]
-                    k += 1
+                    vals[k, r, c] = sign * blocks[s, r, c]
+            k += 1
     for t in range(term_count):
         for a in range(4):
             p = rank[term_nodes[t, a]]
             if p < 0:
                 continue
-            for b in range(4):
+            for b in range(a, 4):
                 q = rank[term_nodes[t, b]]
                 if q < 0:
                     continue
+                # The block (p, q) of the term, or its mirror (q, p) = (p, q)^T.
+                lo, hi = (a, b) if p <= q else (b, a)
+                rows[k] = min(p, q)
+                cols[k] = max(p, q)
                 for r in range(3):
                     for c in range(3):
-                        rows[k] = 3 * p + r
-                        cols[k] = 3 * q + c
-                        vals[k] = term_blocks[t, 3 * a + r, 3 * b + c]
-                        k += 1
-    for i in range(n_nodes):
+                        vals[k, r, c] = term_blocks[t, 3 * lo + r, 3 * hi + c]
+                k += 1
+    for i in range(rank.shape[0]):
         p = rank[i]
-        if p < 0:
+        if p < 0 or floor_diag[i] == 0.0:
             continue
-        for r in range(3):
-            rows[k] = 3 * p + r
-            cols[k] = 3 * p + r
-            vals[k] = floor_diag[i] if r == 2 else 0.0
-            k += 1
+        rows[k] = p
+        cols[k] = p
+        vals[k, :, :] = 0.0
+        vals[k, 2, 2] = floor_diag[i]
+        k += 1
     return rows[:k], cols[:k], vals[:k]
-
-
-@njit(cache=True)
-def _csc(n, rows, cols, vals):
-    """Compressed sparse columns (sorted rows, duplicates summed) of n x n triplets, and
-    the position of each diagonal entry in ``data`` (a shift is data[diag] += mu).
-    Two counting sorts, by row and then stably by column, leave every column's rows in
-    order, so duplicates are neighbours: O(entries), no comparison sort."""
-    m = rows.shape[0]
-    by_row = np.zeros(n + 1, np.int64)
-    for k in range(m):
-        by_row[rows[k] + 1] += 1
-    for i in range(n):
-        by_row[i + 1] += by_row[i]
-    order = np.empty(m, np.int64)
-    fill = by_row[:-1].copy()
-    for k in range(m):
-        order[fill[rows[k]]] = k
-        fill[rows[k]] += 1
-    by_col = np.zeros(n + 1, np.int64)
-    for k in range(m):
-        by_col[cols[k] + 1] += 1
-    for j in range(n):
-        by_col[j + 1] += by_col[j]
-    sorted_rows = np.empty(m, np.int64)
-    sorted_vals = np.empty(m)
-    fill = by_col[:-1].copy()
-    for q in range(m):
-        k = order[q]
-        at = fill[cols[k]]
-        sorted_rows[at] = rows[k]
-        sorted_vals[at] = vals[k]
-        fill[cols[k]] += 1
-    indptr = np.zeros(n + 1, np.int64)
-    indices = np.empty(m, np.int64)
-    data = np.empty(m)
-    diag = -np.ones(n, np.int64)
-    out = 0
-    for j in range(n):
-        for k in range(by_col[j], by_col[j + 1]):
-            r = sorted_rows[k]
-            if out > indptr[j] and indices[out - 1] == r:
-                data[out - 1] += sorted_vals[k]
-                continue
-            indices[out] = r
-            data[out] = sorted_vals[k]
-            if r == j:
-                diag[j] = out
-            out += 1
-        indptr[j + 1] = out
-    return indptr, indices[:out], data[:out], diag
 
 
 @njit(cache=True)
@@ -631,7 +588,7 @@ class _Energy:
         spring_blocks = self.blocks
         rung = 0   # 0: exact; 1: barrier blocks projected; 2: springs projected as well
         factorizations = 0
-        matrix = None
+        matrix = by_block = None
         shift = mu
         while True:
             factorizations += 1
@@ -649,11 +606,17 @@ class _Energy:
                     pass
             else:
                 if matrix is None:
-                    matrix = _csc(n, *_triplets(problem.node_rank, self.si, self.sj,
-                                                spring_blocks, terms.term_nodes, term_blocks,
-                                                terms.term_count, terms.floor_diag))
-                p = _sparse_spd_solve(n, *matrix, shift, rhs)
-                if p is not None:
+                    if by_block is None:
+                        block_rank, by_block = _block_order(problem, terms)
+                        rhs_blocks = rhs.reshape(-1, 3)[by_block]
+                    matrix = block_cholesky.BlockMatrix(
+                        n // 3, *_block_triplets(block_rank, self.si, self.sj,
+                                                 spring_blocks, terms.term_nodes, term_blocks,
+                                                 terms.term_count, terms.floor_diag))
+                solution = matrix.solve_shifted(shift, rhs_blocks)
+                if solution is not None:
+                    p = np.empty(n)
+                    p.reshape(-1, 3)[by_block] = solution
                     return p, shift, factorizations
             shift = max(MU_FLOOR, 10.0 * shift)
             if rung == 0 and terms.term_count and shift > MU_SOFT_MAX:
@@ -685,22 +648,39 @@ class _Energy:
                                          f'a shift of {MU_CEILING} N/m')
 
 
-def _sparse_spd_solve(n, indptr, indices, data, diag, mu, rhs):
-    """Solve (A + mu I) p = rhs for the CSC matrix A if it is positive definite, else
-    None. SuperLU in symmetric mode with diagonal pivots is L D L^T (U = D L^T), so by
-    Sylvester's law the matrix is positive definite iff every pivot is positive."""
-    shifted = data.copy()
-    shifted[diag] += mu
-    matrix = scipy.sparse.csc_matrix((shifted, indices, indptr), shape=(n, n))
-    try:
-        lu = scipy.sparse.linalg.splu(matrix, permc_spec='MMD_AT_PLUS_A',
-                                      diag_pivot_thresh=0.0,
-                                      options=dict(SymmetricMode=True))
-    except RuntimeError:  # exactly singular
-        return None
-    if not (np.array_equal(lu.perm_r, lu.perm_c) and np.all(lu.U.diagonal() > 0.0)):
-        return None
-    return lu.solve(rhs)
+def _block_order(problem, terms):
+    """The sparse factorization's order for this Hessian: (block_rank [node_count], -1
+    fixed; band_of_block [free nodes], the band position at each block position).
+    Fill-reducing for the springs and these contact and cell terms together: an order of
+    the springs alone was measured to double L on the flower once its petal touches
+    itself (23,000 blocks against 14,700, 42,000 by 3 h), as contacts join nodes that
+    the springs' order keeps in separate branches."""
+    rank = problem.node_rank
+    extra = _term_pairs(rank, terms.term_nodes, terms.term_count)
+    pairs = np.concatenate([problem.spring_pairs, extra])
+    n = problem.dof_count // 3
+    order = block_cholesky.fill_reducing_rank(n, pairs[:, 0], pairs[:, 1])
+    block_rank = np.where(rank >= 0, order[np.maximum(rank, 0)], -1)
+    band_of_block = np.empty(n, np.int64)
+    band_of_block[order] = np.arange(n)
+    return block_rank, band_of_block
+
+
+@njit(cache=True)
+def _term_pairs(rank, term_nodes, term_count):
+    """Band positions [k, 2] of the free node pairs the terms couple."""
+    out = np.empty((6 * term_count, 2), np.int64)
+    k = 0
+    for t in range(term_count):
+        for a in range(4):
+            for b in range(a + 1, 4):
+                ra = rank[term_nodes[t, a]]
+                rb = rank[term_nodes[t, b]]
+                if ra >= 0 and rb >= 0:
+                    out[k, 0] = ra
+                    out[k, 1] = rb
+                    k += 1
+    return out[:k]
 
 
 @njit(cache=True)

@@ -57,8 +57,8 @@ def _scratch_bloom_cache():
 def _sparse_newton():
     """Newton factors every Hessian as a sparse matrix for the duration.
 
-    A real scene takes the sparse branch (:func:`.newton._triplets`, :func:`.newton._csc`)
-    only with more than ``BAND_WIDEN_MAX_DOF`` DOFs and a petal curled onto itself, which
+    A real scene takes the sparse branch (:func:`.newton._block_triplets` and
+    :mod:`.block_cholesky`) only with more than ``BAND_WIDEN_MAX_DOF`` DOFs and a petal curled onto itself, which
     no tiny scene reaches in a few iterations; this makes its Hessians look too wide for
     the band, so that branch compiles with the argument types the real one has.
     """
