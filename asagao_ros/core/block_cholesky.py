@@ -11,12 +11,10 @@ block diagonal. By Sylvester's law of inertia the matrix is positive definite if
 D block is, and the factorization stops at the first D block that is not, so a matrix that
 is not definite costs only the rows up to its first bad pivot.
 
-Ordering: fill-reducing, computed once per problem from the node graph of the springs
-(cells are fully connected by springs, so their tetrahedra add nothing), by SuperLU's
-multiple minimum degree on that graph (:func:`fill_reducing_rank`). Contacts add a few
-blocks outside that graph; measured on the flower's 0.5-1 h states, the order from the
-springs alone leaves L within 1 % of the blocks that an order recomputed with the
-contacts gives, and at most 1.5x its flops.
+Ordering: fill-reducing for each matrix's own pattern (:func:`fill_reducing_rank`,
+SuperLU's multiple minimum degree on the node graph, a few ms on the flower). An order
+of the springs alone was measured to leave L 1.6x to 2.6x larger on the flower once its
+petal touches itself: contacts join nodes that order keeps in separate branches.
 
 Arrays: ``colptr`` [n + 1], ``rows`` [nnz] (block rows of the upper triangle, column by
 column, the diagonal included, duplicates summed), ``values`` [nnz, 3, 3] (the block at

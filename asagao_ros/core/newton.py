@@ -698,13 +698,13 @@ def _term_bandwidth(rank, term_nodes, term_count):
 
 
 def _one_blas_thread():
-    """A context in which BLAS (SuperLU's dense kernels, LAPACK's banded Cholesky) runs
+    """A context in which BLAS (LAPACK's banded Cholesky, the 12 x 12 projections) runs
     on one thread. Its thread count changes the round-off, and on the flower, which is
     multistable once it touches itself, round-off picks the path: the default fade took
     448 Newton iterations with OpenBLAS's 2 threads here and 912 with one, 14.8 mm apart
     at 1.5 h. Pinned, a solve gives the same positions bit for bit on any core count; at
-    this size a second thread was measured to gain nothing (SuperLU factor 20-33 ms on
-    the flower either way)."""
+    this size a second thread was measured to gain nothing (with the SuperLU factor used
+    before :mod:`.block_cholesky`: 20-33 ms on the flower either way)."""
     global _THREADPOOLS
     if _THREADPOOLS is None:
         _THREADPOOLS = ThreadpoolController()
