@@ -153,23 +153,56 @@ def test_tightening_the_tolerance_tenfold_moves_no_node_more_than_a_tenth_of_a_m
     assert np.max(np.linalg.norm(sim.positions - before, axis=1)) < 1e-4
 
 
-def test_flower_first_hour_rests_without_crossing_or_inverting():
-    """The whole flower, gamma_i 0.7: the first two long steps (where the curling tips
-    first touch the inner surface, about 70 contact pairs) converge, and the exact
-    audit finds no edge through a face and no inverted cell at either."""
-    sim = Simulation(SimConfig(scene='flower', solver='newton'))
-    for _ in range(2):
-        report = sim.long_step()
-        assert report.settled and report.residual_n <= sim.config.residual_tolerance_n
-        assert sim.self_intersections() == 0
-        assert sim.inverted_cells() == 0
-    assert report.contacts > 0
+@pytest.fixture(scope='module')
+def flower_fades():
+    """The whole flower faded for 5 h at gamma_i 0.3 / 0.7 / 0.95 with the defaults
+    (gamma_o 0.05, newton to 1e-7 N), audited at every long step: about 4 s, 17 s and
+    2 min here (50, 407 and 1,380 Newton iterations)."""
+    out = {}
+    for gamma in (0.3, 0.7, 0.95):
+        sim = Simulation(SimConfig(scene='flower', gamma_inner=gamma))
+        steps = []
+        while sim.plant_time_h < sim.config.fade_duration_h - 1e-9:
+            report = sim.long_step()
+            steps.append(dict(hours=report.hours, report=report,
+                              curl=sim.tip_metrics()['tip_curl_deg'],
+                              crossings=sim.self_intersections(),
+                              inverted=sim.inverted_cells()))
+        out[gamma] = (sim, steps)
+    return out
+
+
+def test_whole_flower_fades_rest_at_every_long_step_without_crossing_or_inverting(
+        flower_fades):
+    """Issue 8's promise on the whole flower, from gentle to the strongest contraction:
+    every long step ends at the rest state (residual at most the tolerance) and the exact
+    audit finds no edge through a face and no inverted cell at any of them; the curling
+    tips touch the petal (contacts act) at 0.7 and 0.95."""
+    for gamma, (sim, steps) in flower_fades.items():
+        assert len(steps) == 10
+        for step in steps:
+            report = step['report']
+            assert report.settled, (gamma, step['hours'], report.residual_n)
+            assert report.residual_n <= sim.config.residual_tolerance_n
+            assert step['crossings'] == 0, (gamma, step['hours'])
+            assert step['inverted'] == 0, (gamma, step['hours'])
+        if gamma >= 0.7:
+            assert max(s['report'].contacts for s in steps) > 0, gamma
+
+
+def test_larger_gamma_inner_curls_the_flower_more_at_every_long_step(flower_fades):
+    """The paper's qualitative result (larger gamma_i curls more) on the whole flower, at
+    every long step of the fade, not only at its end."""
+    curls = {g: [s['curl'] for s in steps] for g, (_, steps) in flower_fades.items()}
+    for k in range(10):
+        assert curls[0.3][k] < curls[0.7][k] < curls[0.95][k], (k, curls)
+    assert curls[0.3][-1] > 90.0
 
 
 def test_a_flower_solve_is_bit_identical_whatever_blas_threads_the_caller_allows():
-    """SuperLU's BLAS rounds differently on 1 and 2 threads (5e-13 m apart after 20
-    iterations when the caller's limit is left to act, and on the multistable flower
-    that picks the path); the solver pins its own solves to one thread."""
+    """The solve's BLAS calls (LAPACK's banded Cholesky, the 12 x 12 projections) may
+    round differently on 1 and 2 threads, and on the multistable flower round-off picks
+    the path; the solver pins its own solves to one thread."""
     from threadpoolctl import threadpool_limits
 
     def twenty_iterations(threads):
@@ -179,18 +212,6 @@ def test_a_flower_solve_is_bit_identical_whatever_blas_threads_the_caller_allows
         return sim.positions
 
     assert np.array_equal(twenty_iterations(1), twenty_iterations(2))
-
-
-def test_whole_flower_fade_at_gamma_0_3_rests_without_crossing_or_inverting():
-    """The whole 5 h fade of the flower at gamma_i 0.3 with the defaults (about 120 Newton
-    iterations; the 0.7 fade, 417, is bench/fade.py's): every long step converges and the
-    exact audit finds no edge through a face and no inverted cell at any of them."""
-    sim = Simulation(SimConfig(scene='flower', gamma_inner=0.3))
-    while sim.plant_time_h < sim.config.fade_duration_h - 1e-9:
-        report = sim.long_step()
-        assert report.settled and report.residual_n <= sim.config.residual_tolerance_n
-        assert sim.self_intersections() == 0 and sim.inverted_cells() == 0, sim.plant_time_h
-    assert sim.tip_metrics()['tip_curl_deg'] > 90
 
 
 def test_broad_phase_misses_no_overlapping_box_pair_on_random_meshes():
