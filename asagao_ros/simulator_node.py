@@ -215,12 +215,9 @@ class AsagaoSimulator(Node):
         # check (~25 ms for the flower) is skipped.
         if any(gamma_inner <= gi and gamma_outer <= go for gi, go in self._stable_gammas):
             return
-        # Otherwise try the change on a probe that shares the arrays but owns its config
-        # and schedule, so the core runs its full validation without touching the
-        # running flower. Raises ValueError with the core's reason.
-        probe = copy.copy(self._sim)
-        probe.schedule = copy.deepcopy(self._sim.schedule)
-        probe.set_gammas(gamma_inner=gamma_inner, gamma_outer=gamma_outer)
+        # Otherwise the core validates the pair without touching the running flower.
+        # Raises ValueError with the core's reason.
+        self._sim.check_gammas(gamma_inner=gamma_inner, gamma_outer=gamma_outer)
         self._stable_gammas.append((gamma_inner, gamma_outer))
 
     def _check_tau_bound(self, tau_s):

@@ -152,10 +152,14 @@ def test_gamma_set_that_breaks_the_bound_is_refused_and_changes_nothing():
     softest = Simulation(relaxed)  # without contraction the network is softest
     bound = min(softest.tau_max_s, softest.pillar_bloom_tau_max)
     sim = Simulation(relaxed.replace(tau_s=0.995 * bound))
-    with pytest.raises(ValueError, match='largest stable short step'):
-        sim.set_gammas(gamma_inner=0.95)
-    assert sim.config.gamma_inner == 0.0
-    assert sim.schedule.inner.gamma == 0.0
+    assert sim.tau_bound_s(gamma_inner=0.95) < sim.config.tau_s
+    # check_gammas (the parameter service's validation) refuses what set_gammas does.
+    for attempt in (sim.check_gammas, sim.set_gammas):
+        with pytest.raises(ValueError, match='largest stable short step'):
+            attempt(gamma_inner=0.95)
+        assert sim.config.gamma_inner == 0.0
+        assert sim.schedule.inner.gamma == 0.0
+    sim.check_gammas(gamma_inner=0.0, gamma_outer=0.0)   # the configured pair passes
 
 
 def test_gamma_zero_changes_nothing():

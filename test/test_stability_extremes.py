@@ -243,13 +243,9 @@ def _bound(cfg):
 
 
 def _tau_stable_at_gamma_095(cfg):
-    """A short step [s] stable once gamma_i reaches 0.95: 95 % of that bound (read from
-    the refusal when cfg's own tau already breaks it), at most cfg's tau."""
-    try:
-        tau = 0.95 * _bound(cfg.replace(gamma_inner=0.95))
-    except ValueError as err:
-        tau = 0.95 * float(str(err).split('largest stable short step is ')[1].split(' s')[0])
-    return min(tau, cfg.tau_s)
+    """A short step [s] stable once gamma_i reaches 0.95: 95 % of the core's bound
+    there (the one set_gammas checks), at most cfg's tau."""
+    return min(0.95 * Simulation(cfg).tau_bound_s(gamma_inner=0.95), cfg.tau_s)
 
 
 def test_gamma_zero_changes_nothing_with_either_solver():

@@ -90,9 +90,9 @@ class SimConfig:
     fix_lower_half: bool = True          # the paper's cut (2.5): the tube is not stepped
     audit_crossings: bool = False
     solver: str = 'newton'               # 'dynamics': the paper's short steps; 'quasistatic': L-BFGS
-    # [N] the newton / quasistatic stopping rule. 1e-7: on the flower's 5 h fade 1e-6 N
-    # ended on another rest state (6.9 mm from the 1e-9 N reference), 1e-7 on the
-    # reference's (7e-7 mm) in 408 Newton iterations against 417 (msg_docs/tradeoff.md).
+    # [N] the newton / quasistatic stopping rule. 1e-7: chosen where the flower's 5 h fade
+    # followed the 1e-9 N reference (7e-7 mm, 2026-12-16); the flower is multistable and
+    # a tolerance can end on a neighbouring rest state (msg_docs/tradeoff.md, today's).
     residual_tolerance_n: float = 1e-7
     barrier_distance_m: float = 1e-4     # d_hat: contact acts between pairs closer than this
     barrier_stiffness: float = 100.0     # kappa [N/m] of the contact barrier
@@ -249,13 +249,18 @@ class Simulation:
         self.reset()
 
     # ----- construction -------------------------------------------------------------
-    def _check_tau(self, x, rest, free_mask, what):
+    def _tau_bound(self, x, rest, free_mask):
+        """(largest stable short step [s], stiffness eigenvalue [N/m]) at x, rest."""
         lam = largest_stiffness_eigenvalue(x, self.spring_i, self.spring_j, self.spring_k,
                                            rest, free_mask)
-        tau_max = stable_tau(lam, float(self.node_mass.min()), self.damping_c)
-        if self.config.tau_s > tau_max:
+        return stable_tau(lam, float(self.node_mass.min()), self.damping_c), lam
+
+    def _check_tau(self, x, rest, free_mask, what, tau_s=None):
+        tau_s = self.config.tau_s if tau_s is None else tau_s
+        tau_max, lam = self._tau_bound(x, rest, free_mask)
+        if tau_s > tau_max:
             raise ValueError(
-                f'tau_s = {self.config.tau_s:.4g} s is unstable for {what}: the largest '
+                f'tau_s = {tau_s:.4g} s is unstable for {what}: the largest '
                 f'stable short step is {tau_max:.4g} s (stiffness eigenvalue {lam:.4g} N/m, '
                 f'damping c = {self.damping_c:.4g} N s/m)')
         return tau_max
@@ -316,9 +321,10 @@ class Simulation:
                          active=np.arange(t.spring_count), state=np.zeros(1, np.int64))
         self.bloom_positions = x
 
-    def _limit_factors(self, count):
-        """Rest-length factors at the limit contraction 1 - gamma (for the tau bound)."""
-        cfg = self.config
+    def _limit_factors(self, count, cfg=None):
+        """Rest-length factors at the limit contraction 1 - gamma of ``cfg`` (default the
+        configured one; for the tau bound)."""
+        cfg = self.config if cfg is None else cfg
         f = np.empty(count)
         layer = self.topology.spring_layer
         fi, fo = 1 - cfg.gamma_inner, 1 - cfg.gamma_outer
@@ -415,30 +421,45 @@ class Simulation:
         (1 until full bloom)."""
         return self.schedule.factors(max(self.plant_time_h, 0.0))
 
-    def set_gammas(self, *, gamma_inner=None, gamma_outer=None):
-        """Change the contraction limits now; rest lengths continue without a jump.
-
-        Raises ValueError (and changes nothing) if the new limit would make tau unstable.
-        """
+    def _with_gammas(self, gamma_inner, gamma_outer):
         cfg = self.config
-        new = cfg.replace(gamma_inner=cfg.gamma_inner if gamma_inner is None else float(gamma_inner),
-                          gamma_outer=cfg.gamma_outer if gamma_outer is None else float(gamma_outer))
+        return cfg.replace(
+            gamma_inner=cfg.gamma_inner if gamma_inner is None else float(gamma_inner),
+            gamma_outer=cfg.gamma_outer if gamma_outer is None else float(gamma_outer))
+
+    def tau_bound_s(self, *, gamma_inner=None, gamma_outer=None):
+        """The largest stable short step [s] of the paper's integrator for the scene at
+        these contraction limits (default: the configured ones), at the bloom and the limit
+        contraction (where the springs are stiffest). Changes nothing."""
+        cfg = self._with_gammas(gamma_inner, gamma_outer)
+        rest = self.spring_bloom_rest * self._limit_factors(self.spring_bloom_rest.shape[0], cfg)
+        return self._tau_bound(self.bloom_positions, rest, ~self.fixed_mask)[0]
+
+    def check_gammas(self, *, gamma_inner=None, gamma_outer=None):
+        """Raise ValueError with the reason unless these contraction limits are valid
+        and keep the configured tau stable (:meth:`tau_bound_s`). Changes nothing of the
+        state: what :meth:`set_gammas` would refuse, checked beforehand (the parameter
+        service validates a request with it)."""
+        new = self._with_gammas(gamma_inner, gamma_outer)
         validate_config(new)
-        old = self.config
-        self.config = new
         # The bound depends on the limit contraction only: a pair checked once is not
         # checked again (a slider going back and forth costs one power iteration a value).
         limit = (new.gamma_inner, new.gamma_outer, new.between_weight)
-        stable = self._stable_limits
-        try:
-            if limit not in stable:
-                self._check_tau(self.bloom_positions,
-                                self.spring_bloom_rest * self._limit_factors(self.spring_bloom_rest.shape[0]),
-                                ~self.fixed_mask, 'the new gammas')
-                stable.add(limit)
-        except ValueError:
-            self.config = old
-            raise
+        if limit not in self._stable_limits:
+            rest = self.spring_bloom_rest * self._limit_factors(
+                self.spring_bloom_rest.shape[0], new)
+            self._check_tau(self.bloom_positions, rest, ~self.fixed_mask, 'the new gammas',
+                            tau_s=new.tau_s)
+            self._stable_limits.add(limit)
+
+    def set_gammas(self, *, gamma_inner=None, gamma_outer=None):
+        """Change the contraction limits now; rest lengths continue without a jump.
+
+        Raises ValueError (and changes nothing) if the new limit would make tau unstable
+        (:meth:`check_gammas`).
+        """
+        self.check_gammas(gamma_inner=gamma_inner, gamma_outer=gamma_outer)
+        self.config = self._with_gammas(gamma_inner, gamma_outer)
         # Before full bloom the fade has not begun: its curve starts at 0 either way.
         self.schedule.set_gammas(max(self.plant_time_h, 0.0), gamma_inner=gamma_inner,
                                  gamma_outer=gamma_outer)
