@@ -686,14 +686,10 @@ def _term_pairs(rank, term_nodes, term_count):
 @njit(cache=True)
 def _term_bandwidth(rank, term_nodes, term_count):
     """The DOF band the rank-one terms would need."""
+    pairs = _term_pairs(rank, term_nodes, term_count)
     widest = 0
-    for t in range(term_count):
-        for k in range(4):
-            for m in range(k + 1, 4):
-                rk = rank[term_nodes[t, k]]
-                rm = rank[term_nodes[t, m]]
-                if rk >= 0 and rm >= 0:
-                    widest = max(widest, 3 * abs(rk - rm) + 2)
+    for k in range(pairs.shape[0]):
+        widest = max(widest, 3 * abs(pairs[k, 0] - pairs[k, 1]) + 2)
     return widest
 
 
