@@ -207,7 +207,8 @@ def _cell_index(value, origin, inv_h, dim):
 
 @njit(cache=True)
 def _bin_boxes(lo, hi, o0, o1, o2, inv_h, d0, d1, d2, start, items, fill):
-    """Count (``items`` None) or place every box's index into the grid cells it touches."""
+    """Count every box into the cells it touches (``start``, while ``fill`` is empty) or
+    place its index there (``items`` at ``fill``)."""
     for q in range(lo.shape[0]):
         x0 = _cell_index(lo[q, 0], o0, inv_h, d0)
         x1 = _cell_index(hi[q, 0], o0, inv_h, d0)
