@@ -116,7 +116,7 @@ def service_schemas(srv_type):
     installed .srv at its ``---`` line (the std_srvs types use no other message types)."""
     package, namespace, name = srv_type.split('/')
     # recording finds interface files in a full ROS install and in a venv of ROS wheels.
-    text = recording._interface_text(package, namespace, name, '.srv')
+    text = recording.interface_text(package, namespace, name, '.srv')
     parts = re.split(r'^---[ \t]*$', text, maxsplit=1, flags=re.MULTILINE)
     if len(parts) != 2:
         raise LookupError(f'{srv_type}: no --- line in its .srv file')
@@ -131,7 +131,7 @@ def _service_class(srv_type):
     for part in (cls.Request, cls.Response):
         # Forwarded as rclpy (de)serializes them: only right for types whose rclpy CDR is
         # the specification's (no 8-byte sequences), which SpecCdr's check tells.
-        if not recording._rclpy_is_spec(part):
+        if not recording.rclpy_is_spec(part):
             raise LookupError(f'{srv_type}: rclpy CDR differs from the spec for this type')
     return cls
 
@@ -660,12 +660,13 @@ class LegacyServer(FoxgloveServerListener):
         self._server.set_listener(self)
         self._server.start()
         opened = asyncio.ensure_future(self._server.wait_opened())
-        await asyncio.wait([opened, self._server._task], return_when=asyncio.FIRST_COMPLETED)
+        # wait_closed ends with the server's task, raising what ended it.
+        ended = asyncio.ensure_future(self._server.wait_closed())
+        await asyncio.wait([opened, ended], return_when=asyncio.FIRST_COMPLETED)
         if not opened.done():
             # The server task ended before listening: the bind failed.
             opened.cancel()
-            err = self._server._task.exception() if not self._server._task.cancelled() else None
-            self._error = err or 'did not start'
+            self._error = ended.exception() or 'did not start'
             return
         sockets = opened.result().sockets or []
         self.port = sockets[0].getsockname()[1] if sockets else port
@@ -686,7 +687,7 @@ class LegacyServer(FoxgloveServerListener):
                 'requestSchema': req_text, 'responseSchema': res_text})
             self._service_of[service_id] = name
         self._started.set()
-        await self._server.wait_closed()
+        await ended
 
     def stop(self):
         """Stop serving and end the loop's thread."""

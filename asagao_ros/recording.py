@@ -173,7 +173,9 @@ def _interface_file(package: str, namespace: str, name: str, ext: str) -> str:
 
 
 @functools.lru_cache(maxsize=None)
-def _interface_text(package: str, namespace: str, name: str, ext: str) -> str:
+def interface_text(package: str, namespace: str, name: str, ext: str) -> str:
+    """The text of interface ``package/namespace/name`` + ``ext`` ('.msg', '.srv', '.idl')
+    as installed (a full ROS install or a virtualenv of ROS wheels)."""
     with open(_interface_file(package, namespace, name, ext), encoding='utf-8') as f:
         return f.read()
 
@@ -236,7 +238,7 @@ def _full_text(package: str, namespace: str, name: str) -> str:
     def append(pkg: str, ns: str, nm: str, depth: int) -> str:
         if depth <= 0:
             raise LookupError(f'message definition of {package}/{ns}/{name} nests too deeply')
-        text = _interface_text(pkg, ns, nm, '.msg')
+        text = interface_text(pkg, ns, nm, '.msg')
         result = text
         for dep in _msg_dependencies(text, pkg):
             if dep in seen:
@@ -257,7 +259,7 @@ def _idl_definition(type_name: str) -> str:
         if depth <= 0:
             raise LookupError(f'IDL definition of {type_name} nests too deeply')
         pkg, ns, nm = _split_type(full)
-        text = _interface_text(pkg, ns, nm, '.idl')
+        text = interface_text(pkg, ns, nm, '.idl')
         result = text
         for dep in sorted(set(_IDL_INCLUDE.findall(text))):
             if dep not in seen:
@@ -307,7 +309,7 @@ def _starts_with_stamp(type_name: str) -> bool:
     """True if the CDR payload begins with a builtin_interfaces/Time (header.stamp or stamp)."""
     try:
         package, namespace, name = _split_type(type_name)
-        text = _interface_text(package, namespace, name, '.msg')
+        text = interface_text(package, namespace, name, '.msg')
     except (LookupError, ValueError, OSError):
         return False
     for ftype, fname, constant in _msg_fields(text):
@@ -431,7 +433,7 @@ def _walk(slot: Any, state: Tuple[int, int]) -> Tuple[int, int]:
     raise _UnknownLayout(type(slot).__name__)
 
 
-def _rclpy_is_spec(cls: type) -> bool:
+def rclpy_is_spec(cls: type) -> bool:
     """True if rclpy's CDR of every ``cls`` message is the spec's (up to padding values)."""
     state = (8, 0)
     try:
@@ -471,7 +473,7 @@ class SpecCdr:
         self.type_name = '/'.join(_split_type(type_name))
         self.cls = cls if cls is not None else message_class(self.type_name)
         #: True when rclpy's bytes are already the spec's, so they pass through untouched.
-        self.passthrough = _rclpy_is_spec(self.cls)
+        self.passthrough = rclpy_is_spec(self.cls)
         self._encode = None
         if not self.passthrough:
             from mcap_ros2._dynamic import serialize_dynamic  # mcap-ros2-support's encoder

@@ -53,7 +53,8 @@ CORE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'core')
 # The physics a dynamics fade depends on (not the Newton or L-BFGS solver, not the node):
 # what a reference fade (bench/reference.py) is keyed on.
 PHYSICS_SOURCES = ('topology.py', 'bloom.py', 'wilt.py', 'kernels.py', 'collision.py',
-                   'relaxation.py', 'simulation.py', 'stability.py')
+                   'relaxation.py', 'config.py', 'model.py', 'state.py', 'simulation.py',
+                   'stability.py')
 DIGEST_KINDS = ('core', 'physics')
 # What run_task records, in the key: raised whenever _one_fade records something else, so
 # that an edit elsewhere in this module (progress, executor) keeps the cache valid.
@@ -187,7 +188,7 @@ def _warm_up(solver, residual):
     sim.inverted_cells()
     sim.penetrations()
     if residual:
-        quasistatic.equilibrium_residual(sim)
+        quasistatic.equilibrium_residual(sim.model, sim.state)
     _WARM.add((solver, residual))
 
 
@@ -223,7 +224,7 @@ def _one_fade(task, record):
         steps['cpu_s'].append(cpu)
         steps['residual_n'].append(report.residual_n)
         steps['equilibrium_residual_n'].append(
-            quasistatic.equilibrium_residual(sim) if task.equilibrium_residual else math.nan)
+            quasistatic.equilibrium_residual(sim.model, sim.state) if task.equilibrium_residual else math.nan)
         steps['self_intersections'].append(sim.self_intersections())
         steps['inverted_cells'].append(sim.inverted_cells())
         steps['penetrations'].append(sim.penetrations())
@@ -295,8 +296,8 @@ def _where():
 
 def default_cache_dir():
     """$ASAGAO_SWEEP_CACHE, else ``sweep/`` in the package's cache folder
-    (:func:`asagao_ros.core.simulation.bloom_cache_dir`)."""
-    from asagao_ros.core.simulation import bloom_cache_dir
+    (:func:`asagao_ros.core.model.bloom_cache_dir`)."""
+    from asagao_ros.core.model import bloom_cache_dir
     return os.environ.get('ASAGAO_SWEEP_CACHE') or os.path.join(bloom_cache_dir(), 'sweep')
 
 

@@ -39,8 +39,8 @@ def flower_state():
     sim = Simulation(SimConfig(scene='flower', max_short_steps=20000))
     sim.long_step()
     sim.long_step()
-    a = sim._active
-    decay, drift, gain, vgain = sim._coeffs
+    a = sim.state.moves.active
+    decay, drift, gain, vgain = sim.model.coeffs
     return {
         'x': sim.positions.copy(), 'v': sim.velocities.copy(),
         'si': np.ascontiguousarray(sim.spring_i[a]), 'sj': np.ascontiguousarray(sim.spring_j[a]),

@@ -147,7 +147,7 @@ def step_error(sim, reference, k, nodes=None):
     d = np.linalg.norm(sim.positions[run_idx] - reference['positions'][k][ref_idx], axis=1)
     curl = float(np.max(np.abs(sim.pillar_curls_deg() - reference['curls_deg'][k])))
     return {'rms_mm': float(np.sqrt(np.mean(d ** 2)) * 1e3), 'max_mm': float(d.max() * 1e3),
-            'curl_deg': curl, 'residual_n': quasistatic.equilibrium_residual(sim)}
+            'curl_deg': curl, 'residual_n': quasistatic.equilibrium_residual(sim.model, sim.state)}
 
 
 def main(argv=None):

@@ -27,7 +27,7 @@ def by_dynamics(cfg, residual_n):
     sim.config = sim.config.replace(delta_x_m=delta_x)
     start = time.perf_counter()
     report = sim.long_step()
-    return time.perf_counter() - start, report.short_steps, quasistatic.equilibrium_residual(sim)
+    return time.perf_counter() - start, report.short_steps, quasistatic.equilibrium_residual(sim.model, sim.state)
 
 
 def by_solver(cfg, residual_n):
@@ -35,7 +35,7 @@ def by_solver(cfg, residual_n):
                                  max_short_steps=200_000))
     start = time.perf_counter()
     report = sim.long_step()
-    return time.perf_counter() - start, report.short_steps, quasistatic.equilibrium_residual(sim)
+    return time.perf_counter() - start, report.short_steps, quasistatic.equilibrium_residual(sim.model, sim.state)
 
 
 def main(argv=None):

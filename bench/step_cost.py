@@ -18,6 +18,7 @@ from asagao_ros.core import SimConfig, Simulation  # noqa: E402
 from asagao_ros.core.collision import (build_candidate_pairs, contact_forces,  # noqa: E402
                                        resolve_contacts)
 from asagao_ros.core.kernels import integrate, spring_forces  # noqa: E402
+from asagao_ros.core.model import inverse_mass  # noqa: E402
 
 
 def numpy_step(x, v, si, sj, k, rest, gravity, free, coeffs):
@@ -44,15 +45,15 @@ def main(argv=None):
     sim.long_step()
     sim.long_step()
     cfg = sim.config
-    a = sim._active
+    a = sim.state.moves.active
     si, sj = sim.spring_i[a].copy(), sim.spring_j[a].copy()
     k, rest = sim.spring_k[a].copy(), sim.spring_rest[a].copy()
-    coeffs = sim._coeffs
+    coeffs = sim.model.coeffs
     x0, v0 = sim.positions.copy(), sim.velocities.copy()
     tris = sim.collision_triangles
     pn, pt = build_candidate_pairs(x0, sim.free_nodes, tris, sim.nbr_ptr, sim.nbr_idx,
                                    cfg.contact_margin_m, cfg.axis_window)
-    inv = sim._inv_mass(sim.free_nodes)
+    inv = inverse_mass(sim.model, sim.free_nodes)
     force = np.empty_like(x0)
     flags = np.zeros(sim.topology.node_count, np.int8)
 

@@ -168,7 +168,7 @@ def measure(setting, result, refs):
     for k, x in enumerate(result['positions']):
         sim.positions[:] = x
         sim.plant_time_h = float(ref['hours'][k])
-        sim._update_rest_lengths()
+        sim.update_rest_lengths()
         errors.append(reference.step_error(sim, ref, k, nodes))
     worst = {key: max(e[key] for e in errors) for key in errors[0]}
     if setting.solver == 'newton':
@@ -219,11 +219,11 @@ def warm_up():
     for scene in ('pillar',):
         sim = Simulation(base_config(scene))
         sim.long_step(max_short_steps=50)
-        quasistatic.long_step(sim, residual_n=1e-3, max_iterations=20)
+        quasistatic.long_step(sim.model, sim.state, residual_n=1e-3, max_iterations=20)
         sim = Simulation(base_config(scene).replace(collision_scope='tips_first',
                                                     axis_window=True))
         sim.long_step(max_short_steps=50)
-        quasistatic.long_step(sim, residual_n=1e-3, max_iterations=20)
+        quasistatic.long_step(sim.model, sim.state, residual_n=1e-3, max_iterations=20)
 
 
 def _fmt(value, digits=3):

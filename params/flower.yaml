@@ -1,10 +1,11 @@
 # The default scene: the whole flower with the paper's parameters (gamma_i 0.7, gamma_o 0.05),
 # every long step solved to its rest state (solver: newton, largest net force below 1e-7 N)
 # with intersection-free contact (IPC barrier, CCD line search) and cells that cannot
-# invert. Measured (bench/fade.py, 5 h): 408 Newton iterations, 58 s here, every long step
-# converged, 0 exact self-intersections and 0 inverted cells at every long step; one BLAS
-# thread, so every run gives the same mesh. params/day.yaml is this flower's whole day,
-# from the bud.
+# invert. Measured (bench/fade.py, 5 h, 2026-12-17): 407 Newton iterations, 20-25 s here,
+# every long step converged, 0 exact self-intersections and 0 inverted cells at every long
+# step; 1.3 mm RMS from the 1e-9 N reference (bench/tradeoff.py: the petal's self-contact
+# has neighbouring rest states, and round-off picks one). params/day.yaml is this flower's
+# whole day, from the bud.
 # The paper's integrator is params/paper.yaml; the fast/live presets use it too.
 # Every key is a parameter of asagao_sim (msg_docs/asagao_sim.md); floats keep a decimal point.
 /**:

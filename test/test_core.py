@@ -7,6 +7,9 @@ import pytest
 from asagao_ros.core import SimConfig, Simulation
 from asagao_ros.core import topology as topo
 from asagao_ros.core.kernels import integrate, integrator_coefficients, spring_forces
+from asagao_ros.core.model import build_model, check_gammas, tau_bound_s
+from asagao_ros.core.simulation import step
+from asagao_ros.core.state import initial_state
 from asagao_ros.core.wilt import WiltSchedule, paper_contraction
 
 
@@ -174,7 +177,7 @@ def test_gamma_zero_changes_nothing():
 def test_energy_falls_during_relaxation_at_constant_rest_lengths():
     sim = Simulation(SimConfig(solver='dynamics', scene='flower', collision_scope='none'))
     sim.plant_time_h = 0.5
-    sim._update_rest_lengths()
+    sim.update_rest_lengths()
     energies = [sim.energy()]
     for _ in range(30):
         sim.relax(max_short_steps=50)
@@ -206,6 +209,42 @@ def test_same_inputs_give_bit_identical_output():
         sim.long_step()
         runs.append(sim.positions.copy())
     assert np.array_equal(runs[0], runs[1])
+
+
+def _model_arrays(model):
+    """Copies of every array a Model holds: its own, its fade's Moves' and their Newton
+    problem's."""
+    holders = {'': model, 'fading.': model.fading, 'problem.': model.fading.rest_problem}
+    return {prefix + name: value.copy() for prefix, holder in holders.items()
+            for name, value in vars(holder).items() if isinstance(value, np.ndarray)}
+
+
+def test_a_fade_steps_its_state_and_never_writes_to_its_model():
+    # newton-style: a static Model, States stepped by step(model, state); two States of
+    # one Model are independent, and the Model reads the same before and after a fade.
+    cfg = SimConfig(scene='pillar')
+    model = build_model(cfg)
+    before = _model_arrays(model)
+    assert len(before) > 20
+    state, untouched = initial_state(model), initial_state(model)
+    for _ in range(3):
+        report = step(model, state)
+        assert report.settled
+    after = _model_arrays(model)
+    assert after.keys() == before.keys()
+    for name, array in before.items():
+        assert np.array_equal(after[name], array), name
+    assert untouched.plant_time_h == 0.0
+    assert np.array_equal(untouched.positions, model.bloom_positions)
+    # The facade is the same Model and State: it fades bit for bit alike.
+    sim = Simulation(cfg)
+    for _ in range(3):
+        sim.long_step()
+    assert np.array_equal(sim.positions, state.positions)
+    # A gamma check needs the Model only, and names what is wrong.
+    with pytest.raises(ValueError, match='gamma_inner must be in'):
+        check_gammas(model, cfg.replace(gamma_inner=1.2))
+    assert tau_bound_s(model, cfg.replace(gamma_inner=0.0)) >= tau_bound_s(model, cfg)
 
 
 # ----- the paper's results --------------------------------------------------------------

@@ -28,10 +28,11 @@ def test_each_flower_fades_exactly_as_it_would_alone(config):
 def test_flowers_share_the_bloom_but_not_their_state(config):
     garden = Garden(config, SPACED)
     a, b = garden.flowers[0], garden.flowers[1]
-    assert a.topology is b.topology and a.bloom_positions is b.bloom_positions
-    assert a.spring_k is b.spring_k
-    assert a.positions is not b.positions and a.spring_rest is not b.spring_rest
-    assert a.schedule is not b.schedule and a.velocities is not b.velocities
+    assert a.model is b.model             # one Model: topology, springs, bloom
+    assert a.state is not b.state
+    for name in ('positions', 'velocities', 'spring_rest', 'schedule', 'contact_flags',
+                 'collision_state'):
+        assert getattr(a.state, name) is not getattr(b.state, name), name
     garden.set_gammas(1, gamma_inner=0.3)
     garden.long_step()
     assert a.config.gamma_inner == 0.7 and b.config.gamma_inner == 0.3

@@ -134,7 +134,7 @@ def test_energy_decreases_monotonically_in_every_solve():
     sim = Simulation(SimConfig(scene='pillar', gamma_inner=0.7, solver='newton'))
     for _ in range(4):
         sim.plant_time_h += sim.config.long_step_h
-        sim._update_rest_lengths()
+        sim.update_rest_lengths()
         report = sim.solve_rest_newton(record_energy=True)
         e = np.array(sim.last_energies_j)
         assert report.settled and e.shape[0] == report.short_steps + 1

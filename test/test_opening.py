@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from asagao_ros.core import newton
+from asagao_ros.core.model import newton_options
 from asagao_ros.core.opening import opening_progress
 from asagao_ros.core.simulation import SimConfig, Simulation
 
@@ -32,12 +33,12 @@ def _rim_radius(sim):
 def _bloom_at_rest(sim):
     """The cached bloom brought to rest at the bloom's rest lengths, lower half free (as
     the opening solves it)."""
-    moves = sim._opening()
+    moves = sim.model.opening
     x = sim.bloom_positions.copy()
     report = newton.solve_rest_state(
         x, moves.rest_problem, sim.spring_i, sim.spring_j, sim.spring_k,
         sim.spring_bloom_rest, sim.gravity_force, residual_tolerance_n=1e-9,
-        max_iterations=200, **sim._newton_options())
+        max_iterations=200, **newton_options(sim.config))
     assert report.converged
     return x
 
@@ -84,7 +85,7 @@ def test_the_bud_is_the_upright_pillar_at_rest_before_full_bloom():
     sim.long_step()
     sim.reset()
     assert sim.plant_time_h == -2.0
-    np.testing.assert_array_equal(sim.positions, sim._bud_at_rest())
+    np.testing.assert_array_equal(sim.positions, sim.model.bud_at_rest(sim.config))
     bloom = Simulation(cfg.replace(start='bloom'))
     assert bloom.plant_time_h == 0.0 and bloom.phase == 'fading'
     np.testing.assert_array_equal(bloom.positions, sim.bloom_positions)

@@ -22,7 +22,7 @@ def pillar_reference():
     states = []
     for _ in range(2):
         sim.long_step()
-        assert quasistatic.equilibrium_residual(sim) < 2e-8
+        assert quasistatic.equilibrium_residual(sim.model, sim.state) < 2e-8
         states.append(sim.positions.copy())
     return states
 
@@ -30,7 +30,7 @@ def pillar_reference():
 def test_lands_where_the_dynamics_settle_on_the_pillar(pillar_reference):
     sim = Simulation(SimConfig(solver='dynamics', scene='pillar'))
     for ref in pillar_reference:
-        report = quasistatic.long_step(sim, residual_n=1e-8)
+        report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-8)
         assert report.converged and report.residual_n < 1e-8
         d = np.linalg.norm(sim.positions - ref, axis=1)
         assert np.sqrt(np.mean(d ** 2)) < 2e-4  # m: both at 1e-8 N, the same branch
@@ -39,7 +39,7 @@ def test_lands_where_the_dynamics_settle_on_the_pillar(pillar_reference):
 
 def test_reported_residual_is_the_integrators_force():
     sim = Simulation(SimConfig(solver='dynamics', scene='pillar', collision_scope='none'))
-    report = quasistatic.long_step(sim, residual_n=1e-7)
+    report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-7)
     force = np.empty_like(sim.positions)
     spring_forces(sim.positions, sim.spring_i, sim.spring_j, sim.spring_k, sim.spring_rest,
                   sim.gravity_force, force)
@@ -55,9 +55,9 @@ def test_no_node_crosses_a_face_and_the_energy_falls():
         energy_before = None
         previous = sim.spring_rest.copy()
         sim.plant_time_h += 0.5
-        sim._update_rest_lengths()
+        sim.update_rest_lengths()
         energy_before = sim.energy()
-        report = quasistatic.solve_equilibrium(sim, residual_n=1e-8, start_rest=previous)
+        report = quasistatic.solve_equilibrium(sim.model, sim.state, residual_n=1e-8, start_rest=previous)
         assert report.crossings == 0
         assert report.energy_change_j < 0
         assert sim.energy() < energy_before
@@ -68,29 +68,29 @@ def test_fixed_nodes_never_move_and_velocities_are_zero():
     sim = Simulation(SimConfig(solver='dynamics', scene='flower', fix_lower_half=True))
     fixed = sim.fixed_mask
     before = sim.positions[fixed].copy()
-    quasistatic.long_step(sim, residual_n=1e-4, max_iterations=500)
+    quasistatic.long_step(sim.model, sim.state, residual_n=1e-4, max_iterations=500)
     assert np.array_equal(sim.positions[fixed], before)
     assert not np.any(sim.velocities)
 
 
 def test_a_state_at_rest_is_left_alone():
     sim = Simulation(SimConfig(solver='dynamics', scene='pillar'))
-    quasistatic.long_step(sim, residual_n=1e-8)
+    quasistatic.long_step(sim.model, sim.state, residual_n=1e-8)
     x = sim.positions.copy()
-    report = quasistatic.solve_equilibrium(sim, residual_n=1e-6)
+    report = quasistatic.solve_equilibrium(sim.model, sim.state, residual_n=1e-6)
     assert report.iterations == 0 and report.converged
     assert np.array_equal(sim.positions, x)
 
 
 def test_warm_start_from_the_previous_long_step_is_cheaper_than_from_the_bloom():
     sim = Simulation(SimConfig(solver='dynamics', scene='pillar'))
-    quasistatic.long_step(sim, residual_n=1e-8)
-    quasistatic.long_step(sim, residual_n=1e-8)
-    warm = quasistatic.long_step(sim, residual_n=1e-8)
+    quasistatic.long_step(sim.model, sim.state, residual_n=1e-8)
+    quasistatic.long_step(sim.model, sim.state, residual_n=1e-8)
+    warm = quasistatic.long_step(sim.model, sim.state, residual_n=1e-8)
     cold = Simulation(SimConfig(solver='dynamics', scene='pillar'))
     cold.plant_time_h = sim.plant_time_h
-    cold._update_rest_lengths()
-    from_bloom = quasistatic.solve_equilibrium(cold, residual_n=1e-8)
+    cold.update_rest_lengths()
+    from_bloom = quasistatic.solve_equilibrium(cold.model, cold.state, residual_n=1e-8)
     assert warm.iterations < from_bloom.iterations
 
 
@@ -98,18 +98,18 @@ def test_warm_start_from_the_previous_long_step_is_cheaper_than_from_the_bloom()
 def test_every_collision_scope_runs_and_tips_first_widens_after_a_contact(scope):
     sim = Simulation(SimConfig(solver='dynamics', scene='pillar', collision_scope=scope))
     for _ in range(3):
-        report = quasistatic.long_step(sim, residual_n=1e-6, max_iterations=5000)
+        report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-6, max_iterations=5000)
         assert np.all(np.isfinite(sim.positions))
     if scope == 'none':
         assert report.contacts == 0 and not sim.contact_flags.any()
     else:
         assert report.contacts > 0  # by 1.5 h the coil rests on itself
-        assert sim._collision_state[0] == 1
+        assert sim.state.collision_state[0] == 1
 
 
 def test_the_dynamics_finish_a_long_step_the_solver_could_not():
     sim = Simulation(SimConfig(solver='dynamics', scene='pillar'))
-    report = quasistatic.long_step(sim, residual_n=1e-8, max_iterations=5,
+    report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-8, max_iterations=5,
                                    fallback_short_steps=300000)
     assert report.iterations == 5 and report.short_steps > 0
     assert report.converged and report.residual_n < 1e-8
@@ -118,8 +118,8 @@ def test_the_dynamics_finish_a_long_step_the_solver_could_not():
 def test_substeps_apply_the_contraction_gradually_to_the_same_rest():
     one = Simulation(SimConfig(solver='dynamics', scene='pillar', collision_scope='none'))
     four = Simulation(SimConfig(solver='dynamics', scene='pillar', collision_scope='none'))
-    a = quasistatic.long_step(one, residual_n=1e-8)
-    b = quasistatic.long_step(four, residual_n=1e-8, substeps=4)
+    a = quasistatic.long_step(one.model, one.state, residual_n=1e-8)
+    b = quasistatic.long_step(four.model, four.state, residual_n=1e-8, substeps=4)
     assert a.converged and b.converged and b.substeps == 4
     assert np.max(np.linalg.norm(one.positions - four.positions, axis=1)) < 1e-4
 
@@ -133,7 +133,7 @@ def test_substeps_apply_the_contraction_gradually_to_the_same_rest():
 def test_bad_options_are_refused(kwargs, match):
     sim = Simulation(SimConfig(solver='dynamics', scene='pillar'))
     with pytest.raises(ValueError, match=match):
-        quasistatic.solve_equilibrium(sim, **kwargs)
+        quasistatic.solve_equilibrium(sim.model, sim.state, **kwargs)
 
 
 def test_simulation_long_step_uses_the_configured_solver_to_its_tolerance():
@@ -143,7 +143,7 @@ def test_simulation_long_step_uses_the_configured_solver_to_its_tolerance():
         report = sim.long_step()
         assert report.settled and not report.hit_cap
         assert report.residual_n < 1e-7
-        assert quasistatic.equilibrium_residual(sim) == pytest.approx(report.residual_n)
+        assert quasistatic.equilibrium_residual(sim.model, sim.state) == pytest.approx(report.residual_n)
     # Switching solver mid-run continues from the current state.
     sim.config = sim.config.replace(solver='dynamics')
     report = sim.long_step()

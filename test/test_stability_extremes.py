@@ -49,7 +49,7 @@ from hypothesis import strategies as st
 
 from asagao_ros.core import parameters as table
 from asagao_ros.core import quasistatic
-from asagao_ros.core import simulation as simulation_module
+from asagao_ros.core import model as model_module
 from asagao_ros.core.simulation import SimConfig, Simulation
 
 EXAMPLES = int(os.environ.get('ASAGAO_HYPOTHESIS_EXAMPLES', '300'))
@@ -66,7 +66,7 @@ def capped_core(tmp_path_factory):
     """Every relaxation of the core capped at SHORT_STEP_CAP short steps; blooms cached in
     a temporary directory (so the draws leave nothing behind). Function-scoped: the
     uncapped edge tests below must see the real core."""
-    relax = simulation_module.relax
+    relax = model_module.relax
     index = list(inspect.signature(relax.py_func).parameters).index('max_steps')
 
     def capped(*args):
@@ -76,11 +76,11 @@ def capped_core(tmp_path_factory):
 
     saved = os.environ.get('ASAGAO_CACHE_DIR')
     os.environ['ASAGAO_CACHE_DIR'] = str(tmp_path_factory.mktemp('bloom-cache'))
-    simulation_module.relax = capped
+    model_module.relax = capped
     try:
         yield
     finally:
-        simulation_module.relax = relax
+        model_module.relax = relax
         if saved is None:
             os.environ.pop('ASAGAO_CACHE_DIR', None)
         else:
@@ -169,7 +169,7 @@ def test_every_parameter_set_runs_finite_and_penetration_free_or_is_refused(
     # The quasi-static solver from there: finite, and no node crosses a face (the static
     # penetration check can still count a node in a cell sheared around it, see the
     # module's docstring).
-    report = quasistatic.long_step(sim, residual_n=1e-6, max_iterations=SHORT_STEP_CAP,
+    report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-6, max_iterations=SHORT_STEP_CAP,
                                    audit=True)
     assert np.all(np.isfinite(sim.positions))
     assert report.crossings == 0
@@ -259,7 +259,7 @@ def test_gamma_zero_changes_nothing_with_either_solver():
     assert np.array_equal(sim.spring_rest, rest)
     assert np.max(np.abs(sim.positions - start)) < 1e-5
     qs = Simulation(cfg)
-    quasistatic.long_step(qs, residual_n=1e-6)
+    quasistatic.long_step(qs.model, qs.state, residual_n=1e-6)
     assert np.array_equal(qs.spring_rest, rest)
     # The bloom is settled to about 1e-4 N: the solver polishes it by micrometres only.
     assert np.max(np.abs(qs.positions - start)) < 1e-4
@@ -277,7 +277,7 @@ def test_gamma_at_its_maximum_runs_finite_or_is_refused_by_the_tau_bound():
         sim.long_step()
     assert np.all(np.isfinite(sim.positions))
     assert sim.penetrations() == 0
-    report = quasistatic.long_step(sim, residual_n=1e-6, max_iterations=20000)
+    report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-6, max_iterations=20000)
     assert np.all(np.isfinite(sim.positions))
     assert report.crossings == 0 and sim.penetrations() == 0
 
@@ -343,7 +343,7 @@ def test_gamma_change_at_the_maximum_rate_in_mid_run():
             if solver == 'dynamics':
                 sim.long_step()
             else:
-                report = quasistatic.long_step(sim, residual_n=1e-6, max_iterations=20000,
+                report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-6, max_iterations=20000,
                                                audit=True)
                 assert report.crossings == 0
             assert np.all(np.isfinite(sim.positions))

@@ -38,14 +38,15 @@ def test_the_sparse_newton_branch_is_taken_while_forced_and_only_then(monkeypatc
     calls = []
     real = newton._block_triplets
     monkeypatch.setattr(newton, '_block_triplets', lambda *args: calls.append(1) or real(*args))
-    sim = Simulation(SimConfig(solver='newton', **warmup.TINY_SCENES[0]))
+    cfg = SimConfig(solver='newton', **warmup.TINY_SCENES[0])
+    sim = Simulation(cfg)
     sim.long_step(max_short_steps=3)
     assert not calls                      # a tiny scene is always factored in its band
-    before = (newton.BAND_WIDEN_MAX_DOF, newton._term_bandwidth)
-    with warmup._sparse_newton():
-        report = sim.long_step(max_short_steps=3)
+    before = newton.BAND_WIDEN_MAX_DOF
+    with warmup._sparse_newton(cfg) as forced:
+        report = forced.long_step(max_short_steps=3)
     assert calls and report.short_steps >= 1
-    assert (newton.BAND_WIDEN_MAX_DOF, newton._term_bandwidth) == before
+    assert newton.BAND_WIDEN_MAX_DOF == before
     calls.clear()
     sim.long_step(max_short_steps=3)
     assert not calls                      # restored

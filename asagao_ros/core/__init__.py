@@ -1,5 +1,6 @@
 """ROS-free numerics of the asagao model: numpy arrays in, numpy arrays out.
 
+- :mod:`.config`     every parameter of a scene (:class:`SimConfig`) and its domain
 - :mod:`.topology`   nodes, springs, triangles with the paper's exact counts (Table 1)
 - :mod:`.bloom`      the bloomed rest geometry built as the paper does (2.3)
 - :mod:`.wilt`       the contraction schedule f(t) (2.4 (2))
@@ -8,7 +9,10 @@
 - :mod:`.relaxation` the stability loop of a long step (2.4 (6))
 - :mod:`.stability`  the largest stable short step tau
 - :mod:`.penetration` an independent check that no node is inside the petal
-- :mod:`.simulation` a scene's state and its long steps
+- :mod:`.model`      the static Model: structure, springs, masses, the bloom, the tau bound
+- :mod:`.state`      the State that changes: positions, rest lengths, plant time, schedule
+- :mod:`.newton`     the rest-state solver (contact and cell barriers, block Cholesky)
+- :mod:`.simulation` the solver functions ``step(model, state)`` and ``Simulation``
 """
 import hashlib as _hashlib
 import os as _os

@@ -1,13 +1,12 @@
 """A garden: N flowers at given base positions in one frame (no ROS here).
 
-Every flower is its own :class:`~asagao_ros.core.simulation.Simulation` with its own state
-(positions, velocities, rest lengths, wilt schedule, collision lists), so it can fade with
-its own gammas and be published as its own Marker (``marker_id(k)``). What does not change
-is shared: the bloom is built once (the bent pillar, the assembled flower settled under
-gravity, the tau bound) and the others are clones of that flower, holding the same
-topology, spring tables and bloom arrays (read-only) and fresh copies of everything that
-changes. Each flower's positions are in its own frame (base at the origin, axis +z);
-``world_positions(k)`` adds the base position.
+Every flower is its own :class:`~asagao_ros.core.simulation.Simulation` with its own
+:class:`~asagao_ros.core.state.State` (positions, velocities, rest lengths, wilt schedule,
+collision lists), so it can fade with its own gammas and be published as its own Marker
+(``marker_id(k)``). What does not change is one :class:`~asagao_ros.core.model.Model`,
+built once and shared by all of them (topology, spring tables, the bent pillar, the
+assembled flower settled under gravity, the tau bound). Each flower's positions are in
+its own frame (base at the origin, axis +z); ``world_positions(k)`` adds the base position.
 
 What is modelled: each flower by itself. Fixed parts are never stepped (a Simulation steps
 only its free nodes; with ``fix_lower_half`` the tube is fixed). No contact is tested
@@ -16,12 +15,12 @@ refuses positions whose spheres overlap (ValueError naming the pair). The boundi
 of a flower is taken at the bloom around the middle of its axis; the fade only shrinks the
 flower (the rim rolls inward), and ``overlapping_pairs()`` rechecks it at any time.
 """
-import copy
 import math
 
 import numpy as np
 
 from . import quasistatic
+from .model import build_model
 from .simulation import SimConfig, Simulation
 
 
@@ -53,7 +52,8 @@ class Garden:
         self.base_positions = base
         self.marker_id_base = int(marker_id_base)
         first = Simulation(cfg)
-        self.flowers = [first] + [_clone(first) for _ in range(base.shape[0] - 1)]
+        self.flowers = [first] + [Simulation(cfg, model=first.model)
+                                  for _ in range(base.shape[0] - 1)]
         centre, radius = bounding_sphere(first.bloom_positions)
         self._sphere_centre_local = centre
         self._sphere_radius = radius
@@ -127,7 +127,8 @@ class Garden:
             if solver is None:
                 reports.append(flower.long_step(hours, max_short_steps=max_short_steps))
             elif solver == 'quasistatic':
-                reports.append(quasistatic.long_step(flower, hours, **quasistatic_options))
+                reports.append(quasistatic.long_step(flower.model, flower.state, hours,
+                                                     **quasistatic_options))
             elif solver == 'dynamics':
                 reports.append(flower.long_step(hours, max_short_steps=max_short_steps))
             else:
@@ -149,22 +150,8 @@ class Garden:
         return [flower.penetrations() for flower in self.flowers]
 
 
-def _clone(sim):
-    """A flower sharing ``sim``'s read-only structure and bloom, with its own state.
-
-    ``Simulation.reset`` makes every array that changes afresh (positions, velocities,
-    rest lengths, schedule, collision state, contact flags); everything else (topology,
-    spring tables, bloom positions and rest lengths, gravity, coefficients) is shared."""
-    other = copy.copy(sim)
-    other.reset()
-    assert other.positions is not sim.positions and other.spring_rest is not sim.spring_rest
-    return other
-
-
 def spacing_m(config=None):
     """The smallest distance [m] between two flower bases on flat ground for which their
     bounding spheres are apart (for laying out a garden)."""
-    sim_cfg = config or SimConfig()
-    sim = Simulation(sim_cfg)
-    _, radius = bounding_sphere(sim.bloom_positions)
+    _, radius = bounding_sphere(build_model(config or SimConfig()).bloom_positions)
     return 2.0 * radius * (1.0 + 1e-9) + math.ulp(radius)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 from .clock import DEFAULT_PLANT_HOURS_PER_SECOND
 from .opening import START_STATES
-from .simulation import COLLISION_SCOPES, SCENES, SOLVERS, SimConfig
+from .config import COLLISION_SCOPES, SCENES, SOLVERS, SimConfig
 
 DOUBLE, INTEGER, BOOL, STRING, DOUBLE_ARRAY = 'double', 'integer', 'bool', 'string', 'double[]'
 STARTUP, RESET, LIVE = 'startup', 'reset', 'live'

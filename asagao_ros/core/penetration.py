@@ -9,8 +9,10 @@ so the benchmark and tests use it as a check.
 import numpy as np
 from numba import njit
 
-_KUHN = np.array([[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7],
-                  [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]], dtype=np.int64)
+# The six Kuhn tetrahedra of a hexahedral cell (local corners 0-7, all around the 0-7
+# diagonal): a node inside the cell is inside one of them.
+KUHN_TETS = np.array([[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7],
+                      [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]], dtype=np.int64)
 
 
 @njit(cache=True)
@@ -42,7 +44,7 @@ def _in_tet(p, a, b, c, d):
 def count_embedded_nodes(x, nodes, cells, nbr_ptr, nbr_idx):
     """How many of ``nodes`` lie strictly inside a cell they are not attached to."""
     count = 0
-    kuhn = _KUHN
+    kuhn = KUHN_TETS
     lo = np.empty(3)
     hi = np.empty(3)
     for n in range(nodes.shape[0]):

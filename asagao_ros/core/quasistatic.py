@@ -53,15 +53,16 @@ from numba import njit
 
 from .collision import (barycentric, build_candidate_pairs, contact_forces, count_crossings,
                         plane_foot, resolve_contacts)
+from .config import COLLISION_SCOPES
 from .kernels import spring_forces
-from .penetration import _KUHN
-from .relaxation import SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST
+from .model import relax_short_steps
+from .penetration import KUHN_TETS
+from .relaxation import SCOPE_NONE, SCOPE_TIPS_FIRST, STAT_STEPS
+from .state import update_rest_lengths
 
-# Orientation of the Kuhn tetrahedra of penetration._KUHN in a right-handed cell: the
+# Orientation of the Kuhn tetrahedra of penetration.KUHN_TETS in a right-handed cell: the
 # cell's volume is the sum of their volumes times these signs.
 _KUHN_PARITY = np.array([1.0, -1.0, -1.0, 1.0, 1.0, -1.0])
-
-SCOPES = {'none': SCOPE_NONE, 'tips_first': SCOPE_TIPS_FIRST, 'all': SCOPE_ALL}
 
 # Indices into the statistics array of the kernel.
 (_ST_ITERATIONS, _ST_EVALUATIONS, _ST_RESIDUAL, _ST_CONVERGED, _ST_CONTACTS, _ST_REJECTED,
@@ -319,14 +320,16 @@ def _turns_a_cell_inside_out(x, xt, cells, cell_sign):
         sign = cell_sign[c]
         after = 0.0
         for t in range(6):
-            after += _KUHN_PARITY[t] * _tet_volume6(xt, cells[c, _KUHN[t, 0]], cells[c, _KUHN[t, 1]],
-                                  cells[c, _KUHN[t, 2]], cells[c, _KUHN[t, 3]])
+            tet = KUHN_TETS[t]
+            after += _KUHN_PARITY[t] * _tet_volume6(xt, cells[c, tet[0]], cells[c, tet[1]],
+                                                   cells[c, tet[2]], cells[c, tet[3]])
         if after * sign > 0.0:
             continue
         before = 0.0
         for t in range(6):
-            before += _KUHN_PARITY[t] * _tet_volume6(x, cells[c, _KUHN[t, 0]], cells[c, _KUHN[t, 1]],
-                                   cells[c, _KUHN[t, 2]], cells[c, _KUHN[t, 3]])
+            tet = KUHN_TETS[t]
+            before += _KUHN_PARITY[t] * _tet_volume6(x, cells[c, tet[0]], cells[c, tet[1]],
+                                                   cells[c, tet[2]], cells[c, tet[3]])
         if before * sign <= 0.0:
             continue
         return True
@@ -678,49 +681,49 @@ def default_max_move_m(config):
     return 0.25 * (config.contact_margin_m - config.contact_thickness_m)
 
 
-def solve_equilibrium(sim, *, residual_n=1e-8, max_iterations=200000, history=8,
+def solve_equilibrium(model, state, *, residual_n=1e-8, max_iterations=200000, history=8,
                       start_rest=None, substeps=1, substep_residual_n=None, max_move_m=None,
                       audit=None, reach_min_fraction=1e-3, stall_window=1000,
                       fallback_short_steps=0, keep_cells_oriented=False):
-    """Move ``sim.positions`` (free nodes, in place) to rest at ``sim.spring_rest``.
+    """Move ``state.positions`` (free nodes, in place) to rest at ``state.spring_rest``.
 
-    ``sim`` is a :class:`asagao_ros.core.simulation.Simulation` (read: its config, springs
-    ``spring_i/j/k`` restricted to ``_active``, ``gravity_force``, ``free_nodes``,
-    topology, neighbours and tip nodes; written: ``positions``, ``velocities`` (zeroed:
-    the rest state is at rest), ``contact_flags`` and the collision state).
+    ``model`` a :class:`~.model.Model` (read: springs, gravity, collision faces,
+    neighbours and tip nodes), ``state`` its :class:`~.state.State` (read: config, rest
+    lengths and the moves solved now; written: ``positions``, ``velocities`` (zeroed: the
+    rest state is at rest), ``contact_flags`` and the collision state).
 
     ``residual_n`` [N]: stop once the largest net force on a free node is below it.
     ``max_iterations``: cap on accepted steps over all substeps. ``history``: L-BFGS
     memory. ``start_rest`` [spring_count] m: the rest lengths the current positions rest
-    at (the previous long step's); with ``substeps`` > 1 the change to ``sim.spring_rest``
+    at (the previous long step's); with ``substeps`` > 1 the change to ``state.spring_rest``
     is applied in that many equal parts, each but the last solved to
     ``substep_residual_n`` [N] (default ``max(residual_n, 1e-6)``). ``max_move_m`` [m]
     per-iteration displacement cap (default :func:`default_max_move_m`).
 
     Returns a :class:`QuasiStaticReport`. Raises FloatingPointError on a non-finite state.
     """
-    cfg = sim.config
+    cfg = state.config
     audit = cfg.audit_crossings if audit is None else audit
     if residual_n <= 0 or not math.isfinite(residual_n):
         raise ValueError(f'residual_n must be finite and > 0 N, got {residual_n!r}')
     if history < 1 or substeps < 1 or max_iterations < 0:
         raise ValueError('history and substeps must be >= 1, max_iterations >= 0')
     start = time.perf_counter()
-    active = sim._active
-    si = np.ascontiguousarray(sim.spring_i[active])
-    sj = np.ascontiguousarray(sim.spring_j[active])
-    sk = np.ascontiguousarray(sim.spring_k[active])
-    target = np.ascontiguousarray(sim.spring_rest[active])
-    scope = SCOPES[cfg.collision_scope]
+    active = state.moves.active
+    si = np.ascontiguousarray(model.spring_i[active])
+    sj = np.ascontiguousarray(model.spring_j[active])
+    sk = np.ascontiguousarray(model.spring_k[active])
+    target = np.ascontiguousarray(state.spring_rest[active])
+    scope = COLLISION_SCOPES[cfg.collision_scope]
     move = default_max_move_m(cfg) if max_move_m is None else float(max_move_m)
     if substeps > 1 and start_rest is None:
         raise ValueError('substeps > 1 needs start_rest (the rest lengths the current '
                          'positions rest at)')
     loose = max(residual_n, 1e-6) if substep_residual_n is None else float(substep_residual_n)
     stats = np.zeros(_ST_SIZE)
-    x = sim.positions
+    x = state.positions
     if keep_cells_oriented:
-        cells, tet_sign = _free_cells(sim)
+        cells, tet_sign = _free_cells(model, state)
     else:
         cells, tet_sign = np.zeros((0, 8), np.int32), np.zeros(0)
     for k in range(1, substeps + 1):
@@ -732,15 +735,15 @@ def solve_equilibrium(sim, *, residual_n=1e-8, max_iterations=200000, history=8,
             rest = target
             tol = residual_n
         left = max(0, int(max_iterations - stats[_ST_ITERATIONS]))
-        _solve(x, sim.free_nodes, si, sj, sk, rest, sim.gravity_force,
-               _collision_triangles(sim), sim.nbr_ptr, sim.nbr_idx, sim.tip_nodes,
-               sim._collision_state, scope, bool(cfg.axis_window), cfg.contact_margin_m,
+        _solve(x, state.moves.free_nodes, si, sj, sk, rest, model.gravity_force,
+               model.collision_triangles, model.nbr_ptr, model.nbr_idx, model.tip_nodes,
+               state.collision_state, scope, bool(cfg.axis_window), cfg.contact_margin_m,
                cfg.contact_thickness_m, cfg.contact_stiffness, cfg.contact_offset_m, 0.0,
                tol, left, int(history), move, float(reach_min_fraction), int(stall_window),
                cells, tet_sign, bool(audit), stats)
     if not np.all(np.isfinite(x)):
         raise FloatingPointError('the equilibrium solve produced non-finite positions')
-    sim.velocities[:] = 0.0
+    state.velocities[:] = 0.0
     residual = float(stats[_ST_RESIDUAL])
     converged = bool(stats[_ST_CONVERGED])
     short_steps = 0
@@ -749,14 +752,18 @@ def solve_equilibrium(sim, *, residual_n=1e-8, max_iterations=200000, history=8,
         # edge) L-BFGS stalls; the paper's dynamics then finish the long step from where
         # it stopped, with their own contact response, to the delta_x that matches the
         # residual (a node moves F tau / c per short step when overdamped).
-        delta_x = residual_n * cfg.tau_s / sim.damping_c
-        report = sim.relax(max_short_steps=int(fallback_short_steps), delta_x_m=delta_x)
-        short_steps = report.short_steps
-        sim.velocities[:] = 0.0
-        residual = equilibrium_residual(sim)
+        delta_x = residual_n * cfg.tau_s / model.damping_c
+        relax_stats, _ = relax_short_steps(
+            model, cfg, x, state.velocities, state.spring_rest, state.moves.free_nodes,
+            delta_x=delta_x, max_steps=int(fallback_short_steps), scope=scope,
+            active=active, state=state.collision_state, audit=cfg.audit_crossings)
+        if not np.all(np.isfinite(x)):
+            raise FloatingPointError('the fallback short steps produced non-finite positions')
+        short_steps = int(relax_stats[STAT_STEPS])
+        state.velocities[:] = 0.0
+        residual = equilibrium_residual(model, state)
         converged = residual < residual_n
-    flags = contact_flags(sim)
-    sim.contact_flags = flags
+    state.contact_flags = contact_flags(model, state)
     return QuasiStaticReport(
         iterations=int(stats[_ST_ITERATIONS]), residual_n=residual,
         converged=converged, wall_s=time.perf_counter() - start, short_steps=short_steps,
@@ -768,80 +775,75 @@ def solve_equilibrium(sim, *, residual_n=1e-8, max_iterations=200000, history=8,
         switches=int(stats[_ST_SWITCHES]), inversions=int(stats[_ST_INVERSIONS]))
 
 
-def _free_cells(sim):
+def _free_cells(model, state):
     """Cells with a free corner and the sign of their volume at the bloom, [k, 8] int32
     and [k] float64."""
-    cells = sim.topology.cells
-    free = ~sim.fixed_mask
+    cells = model.topology.cells
+    free = ~state.moves.fixed_mask
     cells = np.ascontiguousarray(cells[free[cells].any(axis=1)], dtype=np.int32)
-    b = sim.bloom_positions
-    corners = b[cells[:, _KUHN]]  # [k, 6, 4, 3]
+    b = model.bloom_positions
+    corners = b[cells[:, KUHN_TETS]]  # [k, 6, 4, 3]
     edges = corners[:, :, 1:, :] - corners[:, :, :1, :]
     cell_sign = np.sign((np.linalg.det(edges) * _KUHN_PARITY).sum(axis=1))
     return cells, np.ascontiguousarray(cell_sign)
 
 
-def _collision_triangles(sim):
-    """The faces contacts are tested against: the surface and the cross-sections between
-    cells (``Simulation.collision_triangles``), as the integrator uses."""
-    return getattr(sim, 'collision_triangles', sim.topology.triangles)
+def _all_pairs(model, state):
+    cfg = state.config
+    return build_candidate_pairs(state.positions, state.moves.free_nodes,
+                                 model.collision_triangles, model.nbr_ptr, model.nbr_idx,
+                                 cfg.contact_margin_m, bool(cfg.axis_window))
 
 
-def _all_pairs(sim):
-    cfg = sim.config
-    return build_candidate_pairs(sim.positions, sim.free_nodes, _collision_triangles(sim),
-                                 sim.nbr_ptr, sim.nbr_idx, cfg.contact_margin_m,
-                                 bool(cfg.axis_window))
-
-
-def contact_flags(sim):
+def contact_flags(model, state):
     """int8 [node_count]: 1 for nodes in a resting contact (closer than the contact
     thickness to a face), for the published mesh; all 0 when collision is off."""
-    cfg = sim.config
-    flags = np.zeros(sim.topology.node_count, dtype=np.int8)
+    cfg = state.config
+    flags = np.zeros(model.topology.node_count, dtype=np.int8)
     if cfg.collision_scope == 'none' or cfg.contact_thickness_m <= 0:
         return flags
-    pn, pt = _all_pairs(sim)
+    pn, pt = _all_pairs(model, state)
     overlap = np.zeros(pn.shape[0])
     inside = np.zeros(pn.shape[0], dtype=np.int8)
-    _contact_overlaps(sim.positions, pn, pt, _collision_triangles(sim),
+    _contact_overlaps(state.positions, pn, pt, model.collision_triangles,
                       cfg.contact_thickness_m, overlap, inside)
     flags[pn[(overlap > 0) & (inside == 1)]] = 1
     return flags
 
 
-def equilibrium_residual(sim, *, contacts=True):
-    """Largest net force [N] on a free node at ``sim.positions``: springs, gravity and
+def equilibrium_residual(model, state, *, contacts=True):
+    """Largest net force [N] on a free node at ``state.positions``: springs, gravity and
     (with ``contacts`` and collision on) the resting-contact penalty against every face
     within the contact margin, as the integrator would feel it; the base plane's reaction
     excluded. The one residual measure of the benchmark, for either solver."""
-    cfg = sim.config
+    cfg = state.config
     use = contacts and cfg.collision_scope != 'none'
     if use:
-        pn, pt = _all_pairs(sim)
+        pn, pt = _all_pairs(model, state)
     else:
         pn = pt = np.empty(0, dtype=np.int32)
-    force = np.empty_like(sim.positions)
-    _forces(sim.positions, sim.spring_i, sim.spring_j, sim.spring_k, sim.spring_rest,
-            sim.gravity_force, pn, pt, _collision_triangles(sim), cfg.contact_thickness_m,
+    x, free = state.positions, state.moves.free_nodes
+    force = np.empty_like(x)
+    _forces(x, model.spring_i, model.spring_j, model.spring_k, state.spring_rest,
+            model.gravity_force, pn, pt, model.collision_triangles, cfg.contact_thickness_m,
             cfg.contact_stiffness, use, force)
-    g = np.empty(3 * sim.free_nodes.shape[0])
-    residual, _ = _gather_gradient(force, sim.positions, sim.free_nodes,
+    g = np.empty(3 * free.shape[0])
+    residual, _ = _gather_gradient(force, x, free,
                                    cfg.contact_offset_m, g)
     return float(residual)
 
 
-def long_step(sim, hours=None, *, residual_n=1e-8, substeps=1, **options):
+def long_step(model, state, hours=None, *, residual_n=1e-8, substeps=1, **options):
     """One quasi-static long step: advance plant time by ``hours`` [h] (default the
     config's ``long_step_h``), contract the rest lengths to f(t) and solve the new rest
     state, warm-started from the current one, with the contraction in ``substeps`` parts.
-    The same as ``Simulation.long_step`` with the solver set to quasi-static; other
+    The same as :func:`.simulation.step` with the solver set to quasi-static; other
     keyword ``options`` go to :func:`solve_equilibrium`."""
-    dt = sim.config.long_step_h if hours is None else float(hours)
+    dt = state.config.long_step_h if hours is None else float(hours)
     if dt < 0:
         raise ValueError(f'a long step cannot go back in time (hours = {dt})')
-    previous = sim.spring_rest.copy()
-    sim.plant_time_h += dt
-    sim._update_rest_lengths()
-    return solve_equilibrium(sim, residual_n=residual_n, start_rest=previous,
+    previous = state.spring_rest.copy()
+    state.plant_time_h += dt
+    update_rest_lengths(model, state)
+    return solve_equilibrium(model, state, residual_n=residual_n, start_rest=previous,
                              substeps=substeps, **options)

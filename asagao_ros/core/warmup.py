@@ -10,13 +10,14 @@ bench takes: the bloom relaxation, a long step of each solver (``dynamics``,
 change (the stability bound), and every measure (energy, residual, the audit's crossings,
 inverted cells and curl, penetrations, wilt). The tiny scenes bloom in a temporary folder,
 so they leave nothing in the bloom cache. With ``configs`` it then builds those scenes
-too, which stores their bent pillars in the bloom cache (:func:`.simulation.bloom_cache_dir`)
+too, which stores their bent pillars in the bloom cache (:func:`.model.bloom_cache_dir`)
 where the first real start finds them.
 
 ROS-free; the Makefile calls it after installing the package.
 """
 import argparse
 import contextlib
+import dataclasses
 import os
 import sys
 import tempfile
@@ -24,7 +25,8 @@ import time
 
 from . import newton, parameters
 from .player import Player
-from .simulation import SOLVERS, SimConfig, Simulation, _bloom_cache_key
+from .model import bloom_cache_key, build_model
+from .simulation import SOLVERS, SimConfig, Simulation
 
 # A tiny scene of each kind: D = 4 sections, one membrane column. The kernels' argument
 # types do not depend on the sizes, so these compile exactly what the real scenes run.
@@ -54,24 +56,26 @@ def _scratch_bloom_cache():
 
 
 @contextlib.contextmanager
-def _sparse_newton():
-    """Newton factors every Hessian as a sparse matrix for the duration.
+def _sparse_newton(cfg):
+    """A Simulation of ``cfg`` whose Newton solves factor every Hessian as a sparse
+    matrix, for the duration.
 
     A real scene takes the sparse branch (:func:`.newton._block_triplets` and
-    :mod:`.block_cholesky`) only with more than ``BAND_WIDEN_MAX_DOF`` DOFs and a petal curled onto itself, which
-    no tiny scene reaches in a few iterations; this makes its Hessians look too wide for
-    the band, so that branch compiles with the argument types the real one has.
+    :mod:`.block_cholesky`) only with more than ``BAND_WIDEN_MAX_DOF`` DOFs and a petal
+    curled onto itself, which no tiny scene reaches in a few iterations; this one's
+    Newton problem admits no band (bandwidth -1) and no widening, so that branch compiles
+    with the argument types the real one has.
     """
-    band_max, bandwidth = newton.BAND_WIDEN_MAX_DOF, newton._term_bandwidth
-
-    def too_wide(rank, term_nodes, term_count):
-        return max(int(bandwidth(rank, term_nodes, term_count)), 1 << 30)
-
-    newton.BAND_WIDEN_MAX_DOF, newton._term_bandwidth = -1, too_wide
+    model = build_model(cfg)
+    problem = dataclasses.replace(model.fading.rest_problem, bandwidth=-1)
+    fading = dataclasses.replace(model.fading, rest_problem=problem)
+    sim = Simulation(model=dataclasses.replace(model, fading=fading))
+    band_max = newton.BAND_WIDEN_MAX_DOF
+    newton.BAND_WIDEN_MAX_DOF = -1
     try:
-        yield
+        yield sim
     finally:
-        newton.BAND_WIDEN_MAX_DOF, newton._term_bandwidth = band_max, bandwidth
+        newton.BAND_WIDEN_MAX_DOF = band_max
 
 
 def _exercise(sim):
@@ -113,8 +117,8 @@ def warm(configs=(), *, log=None):
                 times[name] = time.perf_counter() - begin
                 say(f'warm-up: {name} kernels ready in {times[name]:.1f} s')
         begin = time.perf_counter()
-        with _sparse_newton():
-            _exercise(Simulation(SimConfig(solver='newton', **TINY_SCENES[0])))
+        with _sparse_newton(SimConfig(solver='newton', **TINY_SCENES[0])) as sim:
+            _exercise(sim)
         times['sparse newton'] = time.perf_counter() - begin
         say(f"warm-up: sparse newton kernels ready in {times['sparse newton']:.1f} s")
     for index, cfg in enumerate(configs):
@@ -159,7 +163,7 @@ def main(argv=None):
     configs = {}
     for path in args.params_file:
         for cfg in config_from_params_file(path):
-            configs.setdefault(_bloom_cache_key(cfg), cfg)
+            configs.setdefault(bloom_cache_key(cfg), cfg)
     configs = list(configs.values())
     begin = time.perf_counter()
     warm(configs, log=None if args.quiet else lambda text: print(text, flush=True))
