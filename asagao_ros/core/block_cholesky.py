@@ -34,16 +34,78 @@ def fill_reducing_rank(node_count, pair_a, pair_b):
     n = int(node_count)
     if n == 0:
         return np.zeros(0, np.int64)
-    a = np.asarray(pair_a, np.int64)
-    b = np.asarray(pair_b, np.int64)
-    off = scipy.sparse.coo_matrix((-np.ones(2 * a.size), (np.r_[a, b], np.r_[b, a])),
-                                  shape=(n, n)).tocsc()
-    degree = np.asarray(np.abs(off).sum(axis=0)).ravel()
-    dominant = (off + scipy.sparse.diags(degree + 1.0)).tocsc()
+    indptr, indices, data = _dominant_csc(n, np.asarray(pair_a, np.int64),
+                                          np.asarray(pair_b, np.int64))
+    dominant = scipy.sparse.csc_matrix((data, indices, indptr), shape=(n, n))
+    # In symmetric mode SuperLU fixes the column order before the numeric factorization
+    # (no postorder of the tree), so that factorization is paid for and thrown away:
+    # single-column supernodes and panels make it cheapest (measured on the flower's fade:
+    # 3.3 ms against 5.1 ms a call, the same 355 permutations).
     lu = scipy.sparse.linalg.splu(dominant, permc_spec='MMD_AT_PLUS_A',
-                                  diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+                                  diag_pivot_thresh=0.0, relax=1, panel_size=1,
+                                  options=dict(SymmetricMode=True))
     # scipy's perm_c[j] is the position at which column (node) j is eliminated.
     return np.ascontiguousarray(lu.perm_c, dtype=np.int64)
+
+
+@njit(cache=True)
+def _dominant_csc(n, pair_a, pair_b):
+    """Canonical CSC (indptr, indices, data) of the n x n surrogate of the graph: -k at
+    (a, b) and (b, a) for an edge listed k times, and on the diagonal 1 plus the absolute
+    sum of its column's other entries (diagonally dominant). Rows ascend within a column."""
+    m = pair_a.shape[0]
+    total = 2 * m + n
+    entry_row = np.empty(total, np.int64)
+    entry_col = np.empty(total, np.int64)
+    for k in range(m):
+        entry_row[2 * k], entry_col[2 * k] = pair_a[k], pair_b[k]
+        entry_row[2 * k + 1], entry_col[2 * k + 1] = pair_b[k], pair_a[k]
+    for j in range(n):
+        entry_row[2 * m + j] = entry_col[2 * m + j] = j
+    # Counting sort by row, then a stable one by column: each column's rows in order.
+    start = np.zeros(n + 1, np.int64)
+    for e in range(total):
+        start[entry_row[e] + 1] += 1
+    for j in range(n):
+        start[j + 1] += start[j]
+    by_row = np.empty(total, np.int64)
+    fill = start[:-1].copy()
+    for e in range(total):
+        by_row[fill[entry_row[e]]] = e
+        fill[entry_row[e]] += 1
+    start[:] = 0
+    for e in range(total):
+        start[entry_col[e] + 1] += 1
+    for j in range(n):
+        start[j + 1] += start[j]
+    by_col = np.empty(total, np.int64)
+    fill[:] = start[:-1]
+    for s in range(total):
+        e = by_row[s]
+        by_col[fill[entry_col[e]]] = e
+        fill[entry_col[e]] += 1
+    indptr = np.zeros(n + 1, np.int64)
+    indices = np.empty(total, np.int64)
+    data = np.zeros(total)
+    out = 0
+    for j in range(n):
+        diagonal = -1
+        for s in range(start[j], start[j + 1]):
+            e = by_col[s]
+            r = entry_row[e]
+            if out == indptr[j] or indices[out - 1] != r:
+                indices[out] = r
+                out += 1
+                if r == j:
+                    diagonal = out - 1
+            if e < 2 * m:
+                data[out - 1] -= 1.0
+        degree = 0.0
+        for s in range(indptr[j], out):
+            degree += abs(data[s])
+        data[diagonal] += degree + 1.0
+        indptr[j + 1] = out
+    return indptr, indices[:out], data[:out]
 
 
 @njit(cache=True)
