@@ -109,10 +109,10 @@ def _dominant_csc(n, pair_a, pair_b):
 
 
 @njit(cache=True)
-def upper_blocks(n, block_rows, block_cols, block_values):
-    """(colptr, rows, values) of the upper triangle from unsorted block triplets with
-    block_rows[k] <= block_cols[k] (duplicates summed; the diagonal blocks symmetrized).
-    Every column gets its diagonal block, zero if no triplet names it."""
+def upper_pattern(n, block_rows, block_cols):
+    """(colptr, rows, target) of the upper triangle from unsorted block triplets with
+    block_rows[k] <= block_cols[k]: triplet k goes to slot target[k] (duplicates share a
+    slot). Every column gets its diagonal block, first, zero if no triplet names it."""
     m = block_rows.shape[0]
     count = np.ones(n + 1, np.int64)   # one slot per column for the diagonal
     count[0] = 0
@@ -134,7 +134,7 @@ def upper_blocks(n, block_rows, block_cols, block_values):
         fill[j] += 1
     colptr = np.zeros(n + 1, np.int64)
     rows = np.empty(count[n], np.int64)
-    values = np.zeros((count[n], 3, 3))
+    target = np.empty(m, np.int64)
     where = -np.ones(n, np.int64)     # where[row]: its slot in the column being built
     out = 0
     for j in range(n):
@@ -144,22 +144,30 @@ def upper_blocks(n, block_rows, block_cols, block_values):
                 where[r] = out
                 rows[out] = r
                 out += 1
-            k = slot_from[s]
-            if k < 0:
-                continue
-            at = where[r]
-            for a in range(3):
-                for c in range(3):
-                    values[at, a, c] += block_values[k, a, c]
-        for s in range(colptr[j], out):
-            if rows[s] == j:
-                for a in range(3):
-                    for c in range(a + 1, 3):
-                        mean = 0.5 * (values[s, a, c] + values[s, c, a])
-                        values[s, a, c] = mean
-                        values[s, c, a] = mean
+            if slot_from[s] >= 0:
+                target[slot_from[s]] = where[r]
         colptr[j + 1] = out
-    return colptr, rows[:out], values[:out]
+    return colptr, rows[:out], target
+
+
+@njit(cache=True)
+def sum_upper(n, colptr, rows, target, block_values):
+    """values [nnz, 3, 3] of the pattern of :func:`upper_pattern`: the triplets' blocks
+    summed into their slots in triplet order, the diagonal blocks symmetrized."""
+    values = np.zeros((rows.shape[0], 3, 3))
+    for k in range(target.shape[0]):
+        at = target[k]
+        for a in range(3):
+            for c in range(3):
+                values[at, a, c] += block_values[k, a, c]
+    for j in range(n):
+        s = colptr[j]      # the diagonal block
+        for a in range(3):
+            for c in range(a + 1, 3):
+                mean = 0.5 * (values[s, a, c] + values[s, c, a])
+                values[s, a, c] = mean
+                values[s, c, a] = mean
+    return values
 
 
 @njit(cache=True)
@@ -335,13 +343,19 @@ class BlockMatrix:
 
     def __init__(self, n, block_rows, block_cols, block_values):
         self.n = int(n)
-        self.colptr, self.rows, self.values = upper_blocks(self.n, block_rows, block_cols,
-                                                           block_values)
+        self.colptr, self.rows, self._target = upper_pattern(self.n, block_rows, block_cols)
+        self.set_values(block_values)
         self.parent, self.lcolptr = symbolic(self.n, self.colptr, self.rows)
         size = int(self.lcolptr[-1])
         self.lrows = np.empty(size, np.int64)
         self.lvalues = np.empty((size, 3, 3))
         self.dinv = np.empty((self.n, 3, 3))
+
+    def set_values(self, block_values):
+        """New blocks [m, 3, 3] for the triplets this matrix was built from (same rows
+        and columns, same order): the pattern and its analysis are kept."""
+        self.values = sum_upper(self.n, self.colptr, self.rows, self._target,
+                                np.asarray(block_values, dtype=np.float64))
 
     def solve_shifted(self, shift, rhs):
         """x [n, 3] with (A + shift I) x = rhs [n, 3] if that matrix is positive

@@ -551,7 +551,8 @@ class _Energy:
             capacity += contact.active_pair_count(x, pt, ee, mesh[0], mesh[1], mesh[2],
                                                   self.d_hat)
         nodes = np.zeros((capacity, 4), np.int64)
-        term_blocks = np.zeros((capacity, 12, 12))
+        # Only the first term_count blocks are written and read.
+        term_blocks = np.empty((capacity, 12, 12))
         floor_diag = np.zeros(x.shape[0])
         count = 0
         closest = math.inf
@@ -589,6 +590,7 @@ class _Energy:
         rung = 0   # 0: exact; 1: barrier blocks projected; 2: springs projected as well
         factorizations = 0
         matrix = by_block = None
+        stale = True   # the sparse matrix's blocks are not this rung's
         shift = mu
         while True:
             factorizations += 1
@@ -605,14 +607,20 @@ class _Energy:
                 except np.linalg.LinAlgError:
                     pass
             else:
-                if matrix is None:
-                    if by_block is None:
-                        block_rank, by_block = _block_order(problem, terms)
-                        rhs_blocks = rhs.reshape(-1, 3)[by_block]
-                    matrix = block_cholesky.BlockMatrix(
-                        n // 3, *_block_triplets(block_rank, self.si, self.sj,
-                                                 spring_blocks, terms.term_nodes, term_blocks,
-                                                 terms.term_count, terms.floor_diag))
+                if by_block is None:
+                    block_rank, by_block = _block_order(problem, terms)
+                    rhs_blocks = rhs.reshape(-1, 3)[by_block]
+                if stale:
+                    triplets = _block_triplets(block_rank, self.si, self.sj, spring_blocks,
+                                               terms.term_nodes, term_blocks,
+                                               terms.term_count, terms.floor_diag)
+                    if matrix is None:
+                        matrix = block_cholesky.BlockMatrix(n // 3, *triplets)
+                    else:
+                        # A rung changes the blocks' values, not which blocks there are:
+                        # the pattern and its symbolic analysis stay.
+                        matrix.set_values(triplets[2])
+                    stale = False
                 solution = matrix.solve_shifted(shift, rhs_blocks)
                 if solution is not None:
                     p = np.empty(n)
@@ -627,9 +635,9 @@ class _Energy:
                 # distance or volume Hessian: -300 N/m measured on a folding cell) and
                 # start the shift again from where it was.
                 rung = 1
-                term_blocks = term_blocks.copy()
+                term_blocks = term_blocks[:terms.term_count].copy()
                 _project_terms(term_blocks, terms.term_count)
-                matrix = None
+                stale = True
                 shift = mu
             elif rung == 1 and shift > MU_SOFT_MAX and not self.project:
                 # Still indefinite: compressed springs (the contracting membranes
@@ -639,7 +647,7 @@ class _Energy:
                 spring_blocks = np.empty_like(self.blocks)
                 _spring_terms(terms.positions, self.si, self.sj, self.sk, self.rest,
                               np.zeros_like(terms.grad), spring_blocks, True)
-                matrix = None
+                stale = True
                 shift = mu
             elif shift >= MU_CEILING:
                 # A numerical failure of the state, reported as the node and the
