@@ -32,8 +32,9 @@ process (ours, theirs, ours, ...):
    and Hessian blocks in one pass); the row times a bench-local Numba loop built from
    ``contact.pair_stencil`` and ``contact.barrier_d1``, i.e. our code without the Hessian.
 4. Hessian: ours ``contact.barrier_terms`` (energy, gradient and the exact, unprojected
-   12 x 12 block of every active pair, arrays sized by ``active_pair_count`` as the
-   solver does; not assembled: the solver adds the blocks to its band itself); theirs
+   12 x 12 block of every active pair, arrays sized by ``active_pair_count`` (the
+   solver sizes them by the pair count instead); not assembled: the solver adds the
+   blocks to its band itself); theirs
    ``BarrierPotential.hessian`` assembled into a SciPy CSC matrix, without projection
    (NONE) and with per-collision PSD projection (CLAMP, ABS).
 5. CCD step for the displacement dx = ``--ccd-scale`` x (x(1.5 h) - x(1.0 h)) from each

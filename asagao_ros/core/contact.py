@@ -345,19 +345,19 @@ def candidate_pairs(x, dx, mesh, free_mask, d_hat):
 
 
 @njit(cache=True)
-def _box_gap(x, nodes, split):
-    """Distance [m] between the bounding boxes of the pair's two sides (``nodes[:split]``
-    and the rest): a lower bound of the pair's distance, for a few flops."""
+def _box_gap(x, n0, n1, n2, n3, split):
+    """Distance [m] between the bounding boxes of the pair's two sides (n0 | n1 n2 n3 for
+    ``split`` 1, n0 n1 | n2 n3 for 2): a lower bound of the pair's distance, for a few
+    flops."""
     gap2 = 0.0
     for a in range(3):
-        lo_a = hi_a = x[nodes[0], a]
-        for k in range(1, split):
-            lo_a = min(lo_a, x[nodes[k], a])
-            hi_a = max(hi_a, x[nodes[k], a])
-        lo_b = hi_b = x[nodes[split], a]
-        for k in range(split + 1, 4):
-            lo_b = min(lo_b, x[nodes[k], a])
-            hi_b = max(hi_b, x[nodes[k], a])
+        x0, x1, x2, x3 = x[n0, a], x[n1, a], x[n2, a], x[n3, a]
+        if split == 1:
+            lo_a = hi_a = x0
+            lo_b, hi_b = min(x1, x2, x3), max(x1, x2, x3)
+        else:
+            lo_a, hi_a = min(x0, x1), max(x0, x1)
+            lo_b, hi_b = min(x2, x3), max(x2, x3)
         g = max(0.0, lo_b - hi_a, lo_a - hi_b)
         gap2 += g * g
     return math.sqrt(gap2)
@@ -374,18 +374,15 @@ def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach):
     split = 1 if kind == 0 else 2
     for q in range(pairs.shape[0]):
         first, second = pairs[q, 0], pairs[q, 1]
+        # The four nodes in scalars, not an array: measured 1.3x faster over the
+        # flower's candidates (the same arithmetic).
         if kind == 0:
-            nodes[0] = vertices[first]
-            nodes[1] = triangles[second, 0]
-            nodes[2] = triangles[second, 1]
-            nodes[3] = triangles[second, 2]
+            n0, n1 = vertices[first], triangles[second, 0]
+            n2, n3 = triangles[second, 1], triangles[second, 2]
         else:
-            nodes[0] = edges[first, 0]
-            nodes[1] = edges[first, 1]
-            nodes[2] = edges[second, 0]
-            nodes[3] = edges[second, 1]
-        motion = _pair_motion_bound(dx, nodes, split)
-        if _box_gap(x, nodes, split) - motion >= reach:
+            n0, n1, n2, n3 = edges[first, 0], edges[first, 1], edges[second, 0], edges[second, 1]
+        motion = _pair_motion_bound(dx, n0, n1, n2, n3, split)
+        if _box_gap(x, n0, n1, n2, n3, split) - motion >= reach:
             continue
         d = pair_stencil(x, kind, first, second, vertices, edges, triangles, nodes, weights)
         keep[q] = d - motion < reach
@@ -590,25 +587,27 @@ def active_pair_count(x, pt, ee, vertices, edges, triangles, d_hat):
 
 # ----- continuous collision detection ----------------------------------------------------
 @njit(cache=True)
-def _pair_motion_bound(dx, nodes, split):
-    """ACCD's l_p [m]: the largest motion of a node of the first side (``nodes[:split]``)
-    plus that of the second side along the step, after the pair's mean displacement is
-    removed (a common translation does not change the distance; removing it tightens the
-    bound). PT: split 1 (the vertex | the triangle); EE: split 2."""
+def _pair_motion_bound(dx, n0, n1, n2, n3, split):
+    """ACCD's l_p [m]: the largest motion of a node of the first side (n0 for ``split`` 1,
+    n0 and n1 for 2) plus that of the second side along the step, after the pair's mean
+    displacement is removed (a common translation does not change the distance; removing
+    it tightens the bound). PT: split 1 (the vertex | the triangle); EE: split 2."""
     mx = my = mz = 0.0
     for k in range(4):
-        mx += dx[nodes[k], 0]
-        my += dx[nodes[k], 1]
-        mz += dx[nodes[k], 2]
+        i = n0 if k == 0 else (n1 if k == 1 else (n2 if k == 2 else n3))
+        mx += dx[i, 0]
+        my += dx[i, 1]
+        mz += dx[i, 2]
     mx *= 0.25
     my *= 0.25
     mz *= 0.25
     side_a = 0.0
     side_b = 0.0
     for k in range(4):
-        ux = dx[nodes[k], 0] - mx
-        uy = dx[nodes[k], 1] - my
-        uz = dx[nodes[k], 2] - mz
+        i = n0 if k == 0 else (n1 if k == 1 else (n2 if k == 2 else n3))
+        ux = dx[i, 0] - mx
+        uy = dx[i, 1] - my
+        uz = dx[i, 2] - mz
         m = math.sqrt(ux * ux + uy * uy + uz * uz)
         if k < split:
             side_a = max(side_a, m)
@@ -635,7 +634,8 @@ def ccd_step(x, dx, pt, ee, vertices, edges, triangles, min_fraction, max_iterat
         for q in range(pairs.shape[0]):
             d0 = pair_stencil(x, kind, pairs[q, 0], pairs[q, 1], vertices, edges, triangles,
                               nodes, weights)
-            lp = _pair_motion_bound(dx, nodes, 1 if kind == 0 else 2)
+            lp = _pair_motion_bound(dx, nodes[0], nodes[1], nodes[2], nodes[3],
+                                    1 if kind == 0 else 2)
             if lp <= 0.0 or 0.9 * d0 >= lp * alpha:
                 continue
             if d0 <= 0.0:

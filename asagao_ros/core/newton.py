@@ -546,10 +546,11 @@ class _Energy:
         e = _spring_terms(x, self.si, self.sj, self.sk, self.rest, grad, self.blocks,
                           self.project)
         e += self._gravity_energy(x)
+        # Room for every pair, not only the active ones: counting those first would
+        # compute every pair's distance twice.
         capacity = (self.p.tets.shape[0] if self.guard_volumes else 0)
         if self.kappa > 0:
-            capacity += contact.active_pair_count(x, pt, ee, mesh[0], mesh[1], mesh[2],
-                                                  self.d_hat)
+            capacity += pt.shape[0] + ee.shape[0]
         nodes = np.zeros((capacity, 4), np.int64)
         # Only the first term_count blocks are written and read.
         term_blocks = np.empty((capacity, 12, 12))
