@@ -141,6 +141,21 @@ def test_energy_decreases_monotonically_in_every_solve():
         assert np.all(np.diff(e) <= 1e-15), np.diff(e).max()
 
 
+def test_a_solve_asked_for_less_than_round_off_stops_stalled_not_at_the_cap():
+    # Below the round-off floor no step can lower E: the solve says so after STALL_STEPS
+    # flat steps, where it used to run the 5,000-iteration cap out (the reference's 3.5 h
+    # long step: 158 s).
+    sim = Simulation(SimConfig(scene='pillar', solver='newton'))
+    sim.long_step()
+    report = sim.solve_rest_newton(residual_tolerance_n=1e-30, max_iterations=5000,
+                                   record_energy=True)
+    assert report.stalled and not report.settled and not report.hit_cap
+    assert report.short_steps < 100
+    e = np.array(sim.last_energies_j)
+    assert np.all(e[-newton.STALL_STEPS:] == e[-1])   # the flat steps that ended it
+    assert report.residual_n < 1e-9                   # at the floor, not stuck short of it
+
+
 @pytest.mark.parametrize('scene, long_steps', [('pillar', 3), ('flower', 1)])
 def test_tightening_the_tolerance_tenfold_moves_no_node_more_than_a_tenth_of_a_mm(
         scene, long_steps):

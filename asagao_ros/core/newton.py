@@ -36,7 +36,9 @@ over the free nodes' positions. This module finds it by Newton's method:
 - Line search: the step is cut by continuous collision detection (no iterate ever
   crosses), then halved until the energy decreases (Armijo); a tet whose volume would
   change sign has infinite energy, so no iterate inverts a cell either.
-- Stop: once the largest net force on a free node is below ``residual_tolerance_n``.
+- Stop: once the largest net force on a free node is below ``residual_tolerance_n``;
+  or, stalled (at round-off), after ``STALL_STEPS`` accepted steps in a row that did not
+  lower the energy at all; or at the iteration cap.
 
 Cells: each hexahedral cell is split into the six tetrahedra of
 :data:`asagao_ros.core.audit.CELL_TETS`; b_v is the barrier of :mod:`.contact` on the
@@ -73,6 +75,12 @@ _THREADPOOLS = None
 # A system this small (DOFs) widens its band to hold every contact; a larger one with
 # contacts outside the band is factored as a sparse matrix instead.
 BAND_WIDEN_MAX_DOF = 600
+# A solve whose accepted steps leave the energy unchanged this many times in a row has
+# reached round-off: E (~0.02 J on the flower) cannot resolve a step below ~1e-18 J, so no
+# further step can lower it. Measured on the 1e-9 N reference's 3.5 h long step: from its
+# 9th iteration on, 4,991 steps of the 5,000-iteration cap changed E by exactly 0 and the
+# residual stayed at 1.48e-9 N (158 s); a 1e-7 N solve lowers E by ~1e-14 J a step there.
+STALL_STEPS = 10
 
 
 @dataclass
@@ -776,6 +784,7 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
     iterations = factorizations = cuts = 0
     last_move = 0.0
     stalled = False
+    flat = 0   # accepted steps in a row that left E unchanged
     energies = [terms.energy] if record_energy else []
     while residual > residual_tolerance_n and iterations < max_iterations:
         p, mu, factored = energy.newton_direction(terms, mu, -g)
@@ -807,6 +816,7 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
         x[:] = xt
         last_move = alpha * longest if longest <= max_move_m else alpha * max_move_m
         iterations += 1
+        flat = flat + 1 if not et < terms.energy else 0
         terms = energy.terms(x, pt, ee)
         residual = _gather(terms.grad, rank, g)
         if record_energy:
@@ -818,6 +828,9 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
             mu = 0.0 if mu <= MU_FLOOR else mu * 0.1
         elif alpha < 0.5:
             mu = min(MU_CEILING, max(MU_FLOOR, mu * 10.0))
+        if flat >= STALL_STEPS:
+            stalled = True
+            break
     if not np.all(np.isfinite(x)):
         raise FloatingPointError('the rest-state solve produced non-finite positions')
     return NewtonReport(
