@@ -43,6 +43,7 @@ from visualization_msgs.msg import Marker
 from asagao_ros import diagnostics, marker_encoding, topics
 from asagao_ros.core import Simulation
 from asagao_ros.core import parameters as table
+from asagao_ros.core.model import check_gammas
 from asagao_ros.core.player import Player
 from asagao_ros.core.simulation import validate_config
 
@@ -215,9 +216,10 @@ class AsagaoSimulator(Node):
         # check (~25 ms for the flower) is skipped.
         if any(gamma_inner <= gi and gamma_outer <= go for gi, go in self._stable_gammas):
             return
-        # Otherwise the core validates the pair without touching the running flower.
-        # Raises ValueError with the core's reason.
-        self._sim.check_gammas(gamma_inner=gamma_inner, gamma_outer=gamma_outer)
+        # Otherwise the core validates the pair on the flower's Model alone, without
+        # touching its State. Raises ValueError with the core's reason.
+        check_gammas(self._sim.model, self._sim.config.replace(
+            gamma_inner=float(gamma_inner), gamma_outer=float(gamma_outer)))
         self._stable_gammas.append((gamma_inner, gamma_outer))
 
     def _check_tau_bound(self, tau_s):
