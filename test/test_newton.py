@@ -1,11 +1,13 @@
 """The rest-state solver and its contact: barrier derivatives, CCD that never lets a step
 cross, converged rest states without self-intersection or inverted cells, judged by the
 independent oracle of :mod:`asagao_ros.core.audit`."""
+import dataclasses
+
 import numpy as np
 import pytest
 
 from asagao_ros.core import audit, contact, newton
-from asagao_ros.core.simulation import SimConfig, Simulation
+from asagao_ros.core.simulation import SimConfig, Simulation, newton_solve
 
 D_HAT = 1e-4
 
@@ -156,11 +158,10 @@ def test_a_solve_asked_for_less_than_round_off_stops_stalled_not_at_the_cap():
     assert report.residual_n < 1e-9                   # at the floor, not stuck short of it
 
 
-@pytest.mark.parametrize('scene, long_steps', [('pillar', 3), ('flower', 1)])
-def test_tightening_the_tolerance_tenfold_moves_no_node_more_than_a_tenth_of_a_mm(
-        scene, long_steps):
-    sim = Simulation(SimConfig(scene=scene, solver='newton'))
-    for _ in range(long_steps):
+def test_tightening_the_tolerance_tenfold_moves_no_node_more_than_a_tenth_of_a_mm():
+    # The pillar, three long steps in (the flower: at every long step of flower_fades).
+    sim = Simulation(SimConfig(scene='pillar', solver='newton'))
+    for _ in range(3):
         assert sim.long_step().settled
     before = sim.positions.copy()
     report = sim.solve_rest_newton(residual_tolerance_n=0.1 * sim.config.residual_tolerance_n)
@@ -168,11 +169,24 @@ def test_tightening_the_tolerance_tenfold_moves_no_node_more_than_a_tenth_of_a_m
     assert np.max(np.linalg.norm(sim.positions - before, axis=1)) < 1e-4
 
 
+def _tightened_move_m(sim):
+    """The largest node move [m] when the rest state a long step ended at is solved on to a
+    tenth of the tolerance, on a copy of the State (the fade goes on from the original)."""
+    state = sim.state
+    trial = dataclasses.replace(state, positions=state.positions.copy(),
+                                velocities=state.velocities.copy(), newton_carry=(None, 0.0))
+    report = newton_solve(sim.model, trial,
+                          residual_tolerance_n=0.1 * sim.config.residual_tolerance_n)
+    assert report.settled
+    return float(np.max(np.linalg.norm(trial.positions - state.positions, axis=1)))
+
+
 @pytest.fixture(scope='module')
 def flower_fades():
     """The whole flower faded for 5 h at gamma_i 0.3 / 0.7 / 0.95 with the defaults
-    (gamma_o 0.05, newton to 1e-7 N), audited at every long step: about 4 s, 17 s and
-    2 min here (50, 407 and 1,380 Newton iterations)."""
+    (gamma_o 0.05, newton to 1e-7 N), audited at every long step, each long step's rest
+    state also solved on to 1e-8 N: about 4 s, 17 s and 2 min here (50, 407 and 1,380
+    Newton iterations)."""
     out = {}
     for gamma in (0.3, 0.7, 0.95):
         sim = Simulation(SimConfig(scene='flower', gamma_inner=gamma))
@@ -182,7 +196,8 @@ def flower_fades():
             steps.append(dict(hours=report.hours, report=report,
                               curl=sim.tip_metrics()['tip_curl_deg'],
                               crossings=sim.self_intersections(),
-                              inverted=sim.inverted_cells()))
+                              inverted=sim.inverted_cells(),
+                              tightened_move_m=_tightened_move_m(sim)))
         out[gamma] = (sim, steps)
     return out
 
@@ -203,6 +218,18 @@ def test_whole_flower_fades_rest_at_every_long_step_without_crossing_or_invertin
             assert step['inverted'] == 0, (gamma, step['hours'])
         if gamma >= 0.7:
             assert max(s['report'].contacts for s in steps) > 0, gamma
+
+
+def test_each_long_steps_rest_state_moves_less_than_a_tenth_of_a_mm_when_tightened_tenfold(
+        flower_fades):
+    """The stated residual is accurate enough at every long step of the three fades: solved
+    on from where each long step ended, to 1e-8 N, no node moves 0.1 mm (measured: at most
+    ~1e-8 m at 0.7). Over the whole fade a tighter tolerance can still end on another rest
+    state of the multistable flower (msg_docs/limits.md): that is the path, not the solve."""
+    for gamma, (_, steps) in flower_fades.items():
+        for step in steps:
+            assert step['tightened_move_m'] < 1e-4, (gamma, step['hours'],
+                                                     step['tightened_move_m'])
 
 
 def test_larger_gamma_inner_curls_the_flower_more_at_every_long_step(flower_fades):

@@ -234,7 +234,7 @@ def _build_bloom(parts, cfg):
                       np.flatnonzero(t.node_section != 0).astype(np.int32),
                       delta_x=cfg.delta_x_m * 0.1, max_steps=max(cfg.max_short_steps, 200000),
                       scope=SCOPE_NONE, active=np.arange(t.spring_count),
-                      state=np.zeros(1, np.int64))
+                      collision_state=np.zeros(1, np.int64))
     return dict(bud_assembly=bud,
                 spring_bud_rest=np.linalg.norm(bud[idx[:, 0]] - bud[idx[:, 1]], axis=1),
                 spring_bloom_rest=rest, bloom_positions=x, tau_max_s=tau_max_s,
@@ -282,13 +282,14 @@ def _bend_pillar(cfg, topology, upright, damping_c):
 
 
 def relax_short_steps(model, cfg, x, v, rest, free_nodes, *, delta_x, max_steps, scope,
-                      active, state, audit=False):
+                      active, collision_state, audit=False):
     """The paper's short steps (:func:`.relaxation.relax`) on ``x``, ``v`` [node_count, 3]
     (m, m/s; in place) at rest lengths ``rest`` [spring_count] m, stepping ``free_nodes``
     with the springs ``active`` until every node moves less than ``delta_x`` [m] in one
     step or ``max_steps``. ``model``: a :class:`Model` (or the same arrays while one is
-    built), ``cfg`` its contact settings, ``state`` the collision state (int64 [1], kept
-    across calls). Returns (the kernel's stats, per-node contact flags int8)."""
+    built), ``cfg`` its contact settings, ``collision_state`` the paper's collision phase
+    (int64 [1], kept across calls). Returns (the kernel's stats, contact flags int8 per
+    node)."""
     decay, drift, gain, vgain = model.coeffs
     # Step-start positions: the kernel refreshes only the free nodes, so the fixed
     # ones (corners of faces too) must start right, not as uninitialised memory.
@@ -301,7 +302,7 @@ def relax_short_steps(model, cfg, x, v, rest, free_nodes, *, delta_x, max_steps,
                   rest[active], model.gravity_force, inverse_mass(model, free_nodes), decay,
                   drift, gain, vgain,
                   delta_x, max_steps, scope, cfg.axis_window, model.collision_triangles,
-                  model.nbr_ptr, model.nbr_idx, model.tip_nodes, state,
+                  model.nbr_ptr, model.nbr_idx, model.tip_nodes, collision_state,
                   cfg.contact_margin_m, cfg.contact_offset_m, 0.0, audit,
                   cfg.contact_thickness_m, cfg.contact_stiffness)
     return stats, flags

@@ -756,7 +756,7 @@ def solve_equilibrium(model, state, *, residual_n=1e-8, max_iterations=200000, h
         relax_stats, _ = relax_short_steps(
             model, cfg, x, state.velocities, state.spring_rest, state.moves.free_nodes,
             delta_x=delta_x, max_steps=int(fallback_short_steps), scope=scope,
-            active=active, state=state.collision_state, audit=cfg.audit_crossings)
+            active=active, collision_state=state.collision_state, audit=cfg.audit_crossings)
         if not np.all(np.isfinite(x)):
             raise FloatingPointError('the fallback short steps produced non-finite positions')
         short_steps = int(relax_stats[STAT_STEPS])

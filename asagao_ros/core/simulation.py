@@ -47,8 +47,8 @@ class LongStepReport:
     last_move_m: float
     wall_s: float
     rebuilds: int = 0
-    residual_n: float = math.nan  # [N] largest net force at the end (quasi-static only)
-    stalled: bool = False         # the quasi-static line search found no further decrease
+    residual_n: float = math.nan  # [N] largest net force at the end (newton, quasi-static)
+    stalled: bool = False         # the solver could lower the energy no further (round-off)
 
 
 # ----- solver functions: (model, state) -----------------------------------------------------
@@ -152,7 +152,8 @@ def dynamics_relax(model, state, *, max_short_steps=None, delta_x_m=None):
         model, cfg, state.positions, state.velocities, state.spring_rest,
         state.moves.free_nodes, delta_x=cfg.delta_x_m if delta_x_m is None else delta_x_m,
         max_steps=cap, scope=COLLISION_SCOPES[cfg.collision_scope],
-        active=state.moves.active, state=state.collision_state, audit=cfg.audit_crossings)
+        active=state.moves.active, collision_state=state.collision_state,
+        audit=cfg.audit_crossings)
     wall = time.perf_counter() - start
     state.contact_flags = flags
     if not np.all(np.isfinite(state.positions)):
