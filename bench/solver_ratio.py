@@ -22,12 +22,14 @@ from asagao_ros.core.simulation import SimConfig, Simulation  # noqa: E402
 
 
 def by_dynamics(cfg, residual_n):
-    sim = Simulation(cfg.replace(max_short_steps=5_000_000))
+    # The paper's integrator, whatever the default solver is.
+    sim = Simulation(cfg.replace(solver='dynamics', max_short_steps=5_000_000))
     delta_x = residual_n * cfg.tau_s / sim.damping_c
     sim.config = sim.config.replace(delta_x_m=delta_x)
     start = time.perf_counter()
     report = sim.long_step()
-    return time.perf_counter() - start, report.short_steps, quasistatic.equilibrium_residual(sim.model, sim.state)
+    wall = time.perf_counter() - start
+    return wall, report.short_steps, quasistatic.equilibrium_residual(sim.model, sim.state)
 
 
 def by_solver(cfg, residual_n):
@@ -35,7 +37,8 @@ def by_solver(cfg, residual_n):
                                  max_short_steps=200_000))
     start = time.perf_counter()
     report = sim.long_step()
-    return time.perf_counter() - start, report.short_steps, quasistatic.equilibrium_residual(sim.model, sim.state)
+    wall = time.perf_counter() - start
+    return wall, report.short_steps, quasistatic.equilibrium_residual(sim.model, sim.state)
 
 
 def main(argv=None):
