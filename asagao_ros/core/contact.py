@@ -363,11 +363,21 @@ def _box_gap(x, n0, n1, n2, n3, split):
     return math.sqrt(gap2)
 
 
+# How far [m] a remembered lower bound of a pair's distance must clear the reach before
+# the exact distance is skipped: far above the round-off of millimetre distances
+# (~1e-19 m), so a pair skipped on its bound is one the exact test would drop too.
+BOUND_MARGIN_M = 1e-12
+
+
 @njit(cache=True)
-def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach):
+def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach, travel, bound):
     """Rows of ``pairs`` that can come within ``reach`` [m] somewhere on x -> x + dx
     (their distance minus the ACCD motion bound is below it). Most candidates of a
-    skinned list are far: their box gap settles them before the exact distance."""
+    skinned list are far, and settled before their exact distance by one of two lower
+    bounds of it: ``bound`` [k] m, each pair's bound at an earlier x lowered by the
+    ``travel`` [node_count] m of its nodes since (no point of a side moves farther than
+    its farthest node), or the box gap. ``bound`` is updated in place to a lower bound
+    at this x (-inf: none known)."""
     keep = np.zeros(pairs.shape[0], np.bool_)
     nodes = np.empty(4, np.int64)
     weights = np.empty(4)
@@ -381,12 +391,33 @@ def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach):
             n2, n3 = triangles[second, 1], triangles[second, 2]
         else:
             n0, n1, n2, n3 = edges[first, 0], edges[first, 1], edges[second, 0], edges[second, 1]
+        if split == 1:
+            moved = travel[n0] + max(travel[n1], travel[n2], travel[n3])
+        else:
+            moved = max(travel[n0], travel[n1]) + max(travel[n2], travel[n3])
+        lower = bound[q] - moved
         motion = _pair_motion_bound(dx, n0, n1, n2, n3, split)
-        if _box_gap(x, n0, n1, n2, n3, split) - motion >= reach:
+        if lower - motion >= reach + BOUND_MARGIN_M:
+            bound[q] = lower
+            continue
+        gap = _box_gap(x, n0, n1, n2, n3, split)
+        if gap - motion >= reach:
+            bound[q] = max(lower, gap)
             continue
         d = pair_stencil(x, kind, first, second, vertices, edges, triangles, nodes, weights)
+        bound[q] = d
         keep[q] = d - motion < reach
     return keep
+
+
+@njit(cache=True)
+def _node_travel(x, before):
+    """Distance [m] of each node of x [node_count, 3] from its position ``before``."""
+    out = np.empty(x.shape[0])
+    for i in range(x.shape[0]):
+        ex, ey, ez = x[i, 0] - before[i, 0], x[i, 1] - before[i, 1], x[i, 2] - before[i, 2]
+        out[i] = math.sqrt(ex * ex + ey * ey + ez * ez)
+    return out
 
 
 # Skin of the candidate lists [m]: they are rebuilt once a step would take a node farther
@@ -406,6 +437,8 @@ class CandidateLists:
         self.skin = max(skin, 2.0 * d_hat)
         self.build_x = self.build_dx = self.pairs = None
         self.builds = 0
+        # Lower bounds [m] of the pairs' distances at bound_x (None: not since the build).
+        self.bound_x = self.bound_pt = self.bound_ee = None
 
     def _covers(self, y):
         reach = 0.5 * (self.skin - self.d_hat)
@@ -421,7 +454,22 @@ class CandidateLists:
             self.build_x, self.build_dx = x.copy(), dx.copy()
             self.pairs = candidate_pairs(x, dx, self.mesh, self.free_mask, self.skin)
             self.builds += 1
+            self.bound_x = None
         return self.pairs
+
+    def reachable(self, x, dx):
+        """:func:`reachable_pairs` of the candidates :meth:`along` x -> x + dx: the same
+        pairs in the same order. Each pair's distance bound is kept from call to call, so
+        a pair found far once skips its exact distance until its nodes have moved."""
+        pt, ee = self.along(x, dx)
+        if self.bound_x is None:
+            self.bound_x = x.copy()
+            self.bound_pt = np.full(pt.shape[0], -np.inf)
+            self.bound_ee = np.full(ee.shape[0], -np.inf)
+        travel = _node_travel(x, self.bound_x)
+        self.bound_x[:] = x
+        return _reachable_pairs(x, dx, pt, ee, self.mesh, self.d_hat, travel,
+                                self.bound_pt, self.bound_ee)
 
 
 @njit(cache=True)
@@ -442,9 +490,14 @@ def _segment_distance_max(y, b, d):
 def reachable_pairs(x, dx, pt, ee, mesh, d_hat):
     """The PT and EE candidates that can come within d_hat [m] on x -> x + dx: the only
     ones the barrier, its line search and the next iterate need."""
+    return _reachable_pairs(x, dx, pt, ee, mesh, d_hat, np.zeros(x.shape[0]),
+                            np.full(pt.shape[0], -np.inf), np.full(ee.shape[0], -np.inf))
+
+
+def _reachable_pairs(x, dx, pt, ee, mesh, d_hat, travel, bound_pt, bound_ee):
     vertices, edges, triangles = mesh
-    keep_pt = _reachable(x, dx, pt, 0, vertices, edges, triangles, d_hat)
-    keep_ee = _reachable(x, dx, ee, 1, vertices, edges, triangles, d_hat)
+    keep_pt = _reachable(x, dx, pt, 0, vertices, edges, triangles, d_hat, travel, bound_pt)
+    keep_ee = _reachable(x, dx, ee, 1, vertices, edges, triangles, d_hat, travel, bound_ee)
     return np.ascontiguousarray(pt[keep_pt]), np.ascontiguousarray(ee[keep_ee])
 
 

@@ -797,7 +797,7 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
             stalled = True
             break
         if barrier_stiffness > 0:
-            pt, ee = contact.reachable_pairs(x, dx, *lists.along(x, dx), mesh, d_hat_m)
+            pt, ee = lists.reachable(x, dx)
             alpha = contact.ccd_step(x, dx, pt, ee, mesh[0], mesh[1], mesh[2],
                                      contact.CCD_MIN_FRACTION, contact.CCD_MAX_ITERATIONS)
         else:
