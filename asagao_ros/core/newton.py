@@ -527,6 +527,11 @@ class _Energy:
         self.project = project
         self._none = (np.empty((0, 3)), np.empty(0), np.empty((0, 4), np.int64),
                       np.empty((0, 12, 12)))
+        # The sparse factorization's last order (with the term pairs it is of) and last
+        # matrix (with its triplets' rows and columns), reused while a Hessian has the
+        # same graph or the same block pattern: the order is a function of the graph
+        # alone and the symbolic analysis of the pattern alone, so reuse changes no bit.
+        self._order = self._matrix = None
 
     def _gravity_energy(self, x):
         return -float(np.sum(self.gravity[self.free_nodes] * x[self.free_nodes]))
@@ -617,14 +622,14 @@ class _Energy:
                     pass
             else:
                 if by_block is None:
-                    block_rank, by_block = _block_order(problem, terms)
+                    block_rank, by_block = self._block_order(terms)
                     rhs_blocks = rhs.reshape(-1, 3)[by_block]
                 if stale:
                     triplets = _block_triplets(block_rank, self.si, self.sj, spring_blocks,
                                                terms.term_nodes, term_blocks,
                                                terms.term_count, terms.floor_diag)
                     if matrix is None:
-                        matrix = block_cholesky.BlockMatrix(n // 3, *triplets)
+                        matrix = self._block_matrix(triplets)
                     else:
                         # A rung changes the blocks' values, not which blocks there are:
                         # the pattern and its symbolic analysis stay.
@@ -665,15 +670,37 @@ class _Energy:
                                          f'a shift of {MU_CEILING} N/m')
 
 
-def _block_order(problem, terms):
-    """The sparse factorization's order for this Hessian: (block_rank [node_count], -1
+    def _block_order(self, terms):
+        """:func:`_block_order` of these terms, the last one while their pairs are the
+        last ones."""
+        extra = _term_pairs(self.p.node_rank, terms.term_nodes, terms.term_count)
+        if self._order is None or not np.array_equal(extra, self._order[0]):
+            self._order = extra, _block_order(self.p, extra)
+        return self._order[1]
+
+    def _block_matrix(self, triplets):
+        """A :class:`.block_cholesky.BlockMatrix` of these triplets: the last one,
+        refilled, while their rows and columns are the last ones."""
+        rows, cols, values = triplets
+        last = self._matrix
+        if (last is not None and np.array_equal(rows, last[0])
+                and np.array_equal(cols, last[1])):
+            last[2].set_values(values)
+        else:
+            self._matrix = rows, cols, block_cholesky.BlockMatrix(self.p.dof_count // 3,
+                                                                  rows, cols, values)
+        return self._matrix[2]
+
+
+def _block_order(problem, extra):
+    """The sparse factorization's order for a Hessian whose terms couple the band
+    positions ``extra`` [k, 2] (:func:`_term_pairs`): (block_rank [node_count], -1
     fixed; band_of_block [free nodes], the band position at each block position).
     Fill-reducing for the springs and these contact and cell terms together: an order of
     the springs alone was measured to double L on the flower once its petal touches
     itself (23,000 blocks against 14,700, 42,000 by 3 h), as contacts join nodes that
     the springs' order keeps in separate branches."""
     rank = problem.node_rank
-    extra = _term_pairs(rank, terms.term_nodes, terms.term_count)
     pairs = np.concatenate([problem.spring_pairs, extra])
     n = problem.dof_count // 3
     order = block_cholesky.fill_reducing_rank(n, pairs[:, 0], pairs[:, 1])
