@@ -57,7 +57,8 @@ def test_no_node_crosses_a_face_and_the_energy_falls():
         sim.plant_time_h += 0.5
         sim.update_rest_lengths()
         energy_before = sim.energy()
-        report = quasistatic.solve_equilibrium(sim.model, sim.state, residual_n=1e-8, start_rest=previous)
+        report = quasistatic.solve_equilibrium(sim.model, sim.state, residual_n=1e-8,
+                                               start_rest=previous)
         assert report.crossings == 0
         assert report.energy_change_j < 0
         assert sim.energy() < energy_before
@@ -143,7 +144,8 @@ def test_simulation_long_step_uses_the_configured_solver_to_its_tolerance():
         report = sim.long_step()
         assert report.settled and not report.hit_cap
         assert report.residual_n < 1e-7
-        assert quasistatic.equilibrium_residual(sim.model, sim.state) == pytest.approx(report.residual_n)
+        residual = quasistatic.equilibrium_residual(sim.model, sim.state)
+        assert residual == pytest.approx(report.residual_n)
     # Switching solver mid-run continues from the current state.
     sim.config = sim.config.replace(solver='dynamics')
     report = sim.long_step()

@@ -169,8 +169,8 @@ def test_every_parameter_set_runs_finite_and_penetration_free_or_is_refused(
     # The quasi-static solver from there: finite, and no node crosses a face (the static
     # penetration check can still count a node in a cell sheared around it, see the
     # module's docstring).
-    report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-6, max_iterations=SHORT_STEP_CAP,
-                                   audit=True)
+    report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-6,
+                                   max_iterations=SHORT_STEP_CAP, audit=True)
     assert np.all(np.isfinite(sim.positions))
     assert report.crossings == 0
 
@@ -343,8 +343,8 @@ def test_gamma_change_at_the_maximum_rate_in_mid_run():
             if solver == 'dynamics':
                 sim.long_step()
             else:
-                report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-6, max_iterations=20000,
-                                               audit=True)
+                report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-6,
+                                               max_iterations=20000, audit=True)
                 assert report.crossings == 0
             assert np.all(np.isfinite(sim.positions))
         fi, _, _ = sim.contraction()
