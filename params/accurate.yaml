@@ -1,6 +1,6 @@
 # PRESET accurate: the rest state (Newton, as the default) to a 100 times tighter force
 # residual, 1e-8 N: the reference quality, for asagao_render and bench/reference.py.
-# Measured (bench/tradeoff.py, whole flower, 5 h, 2026-12-17): 20 s (the default's time),
+# Measured (bench/tradeoff.py, whole flower, 5 h, 2026-12-17): 18 s (the default's time),
 # 0.012 mm RMS / 0.20 mm max from the 1e-9 N reference, 0 self-intersections, 0 inverted.
 /**:
   ros__parameters:
