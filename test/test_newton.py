@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from asagao_ros.core import audit, contact, newton
+from asagao_ros.core import audit, contact, newton, projection
 from asagao_ros.core.simulation import SimConfig, Simulation, newton_solve
 
 D_HAT = 1e-4
@@ -285,6 +285,119 @@ def test_broad_phase_misses_no_overlapping_box_pair_on_random_meshes():
                    and overlap(edges[a], edges[b])}
         assert set(map(tuple, pt)) == want_pt
         assert {tuple(sorted(p)) for p in ee} == want_ee and len(ee) == len(want_ee)
+
+
+def _eigen_projection(block):
+    """The reference: the symmetric block with its negative eigenvalues set to 0."""
+    w, v = np.linalg.eigh(block)
+    return (v * np.maximum(w, 0.0)) @ v.T
+
+
+def test_a_cells_analytic_projection_is_its_blocks_own_eigen_projection():
+    """Newton's second rung projects a squeezed tet's volume-barrier Hessian through the
+    SVD of its edges (no 12 x 12 eigensolver): the result is the block's own PSD
+    projection, for either orientation and any shape."""
+    rng = np.random.default_rng(11)
+    indefinite = 0
+    for trial in range(60):
+        p = rng.standard_normal((4, 3)) * 1e-3
+        if trial % 2:
+            p[[1, 2]] = p[[2, 1]]            # a negatively oriented tet (V0 < 0)
+        volume0 = newton.tet_volumes(p, np.array([[0, 1, 2, 3]], np.int32))[0]
+        # Squeeze the apex towards the base's centroid: V = ratio V0, under the activation.
+        ratio = rng.uniform(0.002, 0.099)
+        base = p[:3].mean(axis=0)
+        p[3] = base + ratio * (p[3] - base)
+        block = np.empty((12, 12))
+        corners = np.arange(4, dtype=np.int32)   # the solver's index type: one compiled kernel
+        newton._volume_barrier_hessian(p, *corners, volume0, 0.1, 1e6 * abs(volume0), block)
+        blocks = block[None].copy()
+        projection.project_volume_blocks(p, np.array([[0, 1, 2, 3]]), blocks, 0, 1)
+        indefinite += np.linalg.eigvalsh(block)[0] < -1e-9 * np.abs(block).max()
+        np.testing.assert_allclose(blocks[0], _eigen_projection(block), rtol=0,
+                                   atol=1e-9 * np.abs(block).max())
+    assert indefinite == 60   # every case projects something
+
+
+@pytest.mark.parametrize('kind', [0, 1])
+def test_a_contact_pairs_projection_is_its_blocks_own_eigen_projection(kind):
+    """The contact pair's block projected in its 9 relative coordinates (the distance
+    does not change under a common translation) equals the 12 x 12 eigen-projection."""
+    rng = np.random.default_rng(12 + kind)
+    for _ in range(40):
+        pts = rng.standard_normal((4, 3)) * 1e-3
+        # Bring the pair within the activation distance: the first side moved along the
+        # distance's gradient (its closest points stay the closest).
+        g = np.empty(12)
+        d = contact._local_gradient(pts, kind, g)
+        side = 1 if kind == 0 else 2
+        normal = g.reshape(4, 3)[:side].sum(axis=0)    # the first side's weights sum to 1
+        pts[:side] += normal * (rng.uniform(0.2, 0.9) * D_HAT - d)
+        block = np.empty((12, 12))
+        contact.barrier_hessian(pts, kind, D_HAT, 100.0, block)
+        assert contact._local_gradient(pts, kind, g) < D_HAT
+        blocks = block[None].copy()
+        projection.project_pair_blocks(blocks, 1)
+        np.testing.assert_allclose(blocks[0], _eigen_projection(block), rtol=0,
+                                   atol=1e-7 * np.abs(block).max())
+        assert np.linalg.eigvalsh(blocks[0])[0] >= -1e-9 * np.abs(block).max()
+
+
+def test_the_contact_filter_keeps_every_pair_that_comes_within_d_hat_along_a_step():
+    """The skinned candidate lists with their remembered distance bounds, over a
+    sequence of steps: every pair (sharing no node, one side moving) whose distance falls
+    below d_hat somewhere on x -> x + dx (sampled) is among the pairs kept for the
+    barrier and the CCD line search."""
+    rng = np.random.default_rng(7)
+    d_hat = 4e-4
+    checked = 0
+    for _ in range(6):
+        n = 60
+        x = rng.random((n, 3)) * 4e-3
+        # Small triangles (a node and its two nearest), as on a mesh: most pairs are far.
+        near = np.argsort(np.linalg.norm(x[:, None] - x[None], axis=2), axis=1)[:, 1:3]
+        triangles = np.array([[i, *near[i]] for i in rng.choice(n, 40, replace=False)],
+                             np.int32)
+        mesh = contact.surface_mesh(triangles)
+        vertices, edges, tris = mesh
+        free = rng.random(n) < 0.7
+        lists = contact.CandidateLists(mesh, free, d_hat, skin=1.5e-3)
+        pairs = ([(0, a, b) for a in range(len(vertices)) for b in range(len(tris))
+                  if vertices[a] not in tris[b] and (free[vertices[a]] or free[tris[b]].any())]
+                 + [(1, a, b) for a in range(len(edges)) for b in range(a + 1, len(edges))
+                    if not set(edges[a]) & set(edges[b])
+                    and (free[edges[a]].any() or free[edges[b]].any())])
+        # Each pair's four nodes, the first side's first (PT 1 | 3, EE 2 | 2).
+        quads = np.array([[vertices[a], *tris[b]] if kind == 0 else [*edges[a], *edges[b]]
+                          for kind, a, b in pairs])
+        first = np.array([kind + 1 for kind, _, _ in pairs])[:, None, None]
+        # A drift plus jitter, so that pairs close in over several steps while their
+        # remembered bounds are in use.
+        drift = rng.standard_normal((n, 3)) * 1e-4 * free[:, None]
+        for _step in range(10):
+            dx = drift + rng.standard_normal((n, 3)) * 5e-5 * free[:, None]
+            pt, ee = lists.reachable(x, dx)
+            kept = ({(0, a, b) for a, b in pt}
+                    | {(1, min(a, b), max(a, b)) for a, b in ee})
+            # Only pairs whose sides' boxes swept along the step come within d_hat can
+            # touch; those are sampled along it.
+            ends = np.concatenate([x[quads], (x + dx)[quads]], axis=1)    # [pairs, 8, 3]
+            on_a = (np.arange(8) % 4)[None, :, None] < first
+            lo_a = np.where(on_a, ends, np.inf).min(1)
+            hi_a = np.where(on_a, ends, -np.inf).max(1)
+            lo_b = np.where(on_a, np.inf, ends).min(1)
+            hi_b = np.where(on_a, -np.inf, ends).max(1)
+            gap = np.maximum(0.0, np.maximum(lo_a - hi_b, lo_b - hi_a))
+            samples = [x + s * dx for s in np.linspace(0.0, 1.0, 11)]
+            for q in np.flatnonzero(np.linalg.norm(gap, axis=1) < d_hat):
+                kind, a, b = pairs[q]
+                closest = min(contact.pair_distance(y, kind, a, b, vertices, edges, tris)
+                              for y in samples)
+                if closest < d_hat:
+                    checked += 1
+                    assert (kind, a, b) in kept
+            x = x + rng.uniform(0.5, 1.0) * dx
+    assert checked > 100   # the meshes are dense enough to test something
 
 
 def test_block_cholesky_matches_a_dense_solve_and_refuses_an_indefinite_matrix():

@@ -370,14 +370,16 @@ BOUND_MARGIN_M = 1e-12
 
 
 @njit(cache=True)
-def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach, travel, bound):
+def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach, travel, span, bound):
     """Rows of ``pairs`` that can come within ``reach`` [m] somewhere on x -> x + dx
     (their distance minus the ACCD motion bound is below it). Most candidates of a
     skinned list are far, and settled before their exact distance by one of two lower
     bounds of it: ``bound`` [k] m, each pair's bound at an earlier x lowered by the
     ``travel`` [node_count] m of its nodes since (no point of a side moves farther than
-    its farthest node), or the box gap. ``bound`` is updated in place to a lower bound
-    at this x (-inf: none known)."""
+    its farthest node), or the box gap. ``span`` [node_count] m is each node's travel
+    plus its step length |dx|: the cheapest test, a bound lowered by the sides' largest
+    spans, settles most pairs before the ACCD bound is formed. ``bound`` is updated in
+    place to a lower bound at this x (-inf: none known)."""
     keep = np.zeros(pairs.shape[0], np.bool_)
     nodes = np.empty(4, np.int64)
     weights = np.empty(4)
@@ -393,9 +395,16 @@ def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach, travel, bo
             n0, n1, n2, n3 = edges[first, 0], edges[first, 1], edges[second, 0], edges[second, 1]
         if split == 1:
             moved = travel[n0] + max(travel[n1], travel[n2], travel[n3])
+            farthest = span[n0] + max(span[n1], span[n2], span[n3])
         else:
             moved = max(travel[n0], travel[n1]) + max(travel[n2], travel[n3])
+            farthest = max(span[n0], span[n1]) + max(span[n2], span[n3])
         lower = bound[q] - moved
+        # A point of a side is a convex combination of its nodes, so it moves (since the
+        # bound, then along the step) at most as far as the side's largest span.
+        if bound[q] - farthest >= reach + BOUND_MARGIN_M:
+            bound[q] = lower
+            continue
         motion = _pair_motion_bound(dx, n0, n1, n2, n3, split)
         if lower - motion >= reach + BOUND_MARGIN_M:
             bound[q] = lower
@@ -496,8 +505,11 @@ def reachable_pairs(x, dx, pt, ee, mesh, d_hat):
 
 def _reachable_pairs(x, dx, pt, ee, mesh, d_hat, travel, bound_pt, bound_ee):
     vertices, edges, triangles = mesh
-    keep_pt = _reachable(x, dx, pt, 0, vertices, edges, triangles, d_hat, travel, bound_pt)
-    keep_ee = _reachable(x, dx, ee, 1, vertices, edges, triangles, d_hat, travel, bound_ee)
+    span = travel + np.sqrt(np.einsum('ij,ij->i', dx, dx))
+    keep_pt = _reachable(x, dx, pt, 0, vertices, edges, triangles, d_hat, travel, span,
+                         bound_pt)
+    keep_ee = _reachable(x, dx, ee, 1, vertices, edges, triangles, d_hat, travel, span,
+                         bound_ee)
     return np.ascontiguousarray(pt[keep_pt]), np.ascontiguousarray(ee[keep_ee])
 
 

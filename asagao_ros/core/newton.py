@@ -14,7 +14,8 @@ over the free nodes' positions. This module finds it by Newton's method:
   it is first shifted by mu I [N/m] up to ``MU_SOFT_MAX`` (near rest it is indefinite by
   only a few 0.01 N/m); then the barrier blocks are projected to PSD (their b' times
   distance-Hessian part is what goes far negative: -300 N/m measured on a folding cell,
-  against -0.1 N/m from the springs) and the shift grows again up to ``MU_SOFT_MAX``;
+  against -0.1 N/m from the springs; :mod:`.projection` does it, a cell's block from the
+  SVD of its edges) and the shift grows again up to ``MU_SOFT_MAX``;
   failing that, the springs are projected too (a compressed spring's transverse
   curvature k (1 - L0/l) < 0 clamped to 0) and the shift grows 10x until the factor
   exists. mu also grows where the line search had to cut a step (a soft bending mode
@@ -57,7 +58,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 from threadpoolctl import ThreadpoolController
 
-from . import block_cholesky, contact
+from . import block_cholesky, contact, projection
 from .kernels import spring_energy
 
 ARMIJO_C = 1e-4
@@ -314,18 +315,6 @@ def _volume_barrier_hessian(x, a, b, c, d, volume0, activation, scale, out):
         for q in range(12):
             full[r, q] = b2 * g[r] * g[q] + 0.5 * b1 * (hess[r, q] + hess[q, r])
     out[:, :] = full
-
-
-@njit(cache=True)
-def _project_terms(term_blocks, count):
-    """Each 12 x 12 barrier block -> its PSD projection (negative eigenvalues to 0)."""
-    for t in range(count):
-        w, v = np.linalg.eigh(term_blocks[t])
-        if w[0] >= 0.0:
-            continue
-        for m in range(12):
-            w[m] = max(w[m], 0.0)
-        term_blocks[t, :, :] = (v * w) @ v.T
 
 
 @njit(cache=True)
@@ -650,7 +639,10 @@ class _Energy:
                 # start the shift again from where it was.
                 rung = 1
                 term_blocks = term_blocks[:terms.term_count].copy()
-                _project_terms(term_blocks, terms.term_count)
+                projection.project_pair_blocks(term_blocks, terms.contacts)
+                projection.project_volume_blocks(terms.positions, terms.term_nodes,
+                                                 term_blocks, terms.contacts,
+                                                 terms.term_count)
                 stale = True
                 shift = mu
             elif rung == 1 and shift > MU_SOFT_MAX and not self.project:
@@ -738,7 +730,7 @@ def _term_bandwidth(rank, term_nodes, term_count):
 
 
 def _one_blas_thread():
-    """A context in which BLAS (LAPACK's banded Cholesky, the 12 x 12 projections) runs
+    """A context in which BLAS (LAPACK's banded Cholesky, the contact pairs' projections) runs
     on one thread. Its thread count changes the round-off, and on the flower, which is
     multistable once it touches itself, round-off picks the path: the default fade took
     448 Newton iterations with OpenBLAS's 2 threads here and 912 with one, 14.8 mm apart
