@@ -245,6 +245,13 @@ def test_a_fade_steps_its_state_and_never_writes_to_its_model():
     with pytest.raises(ValueError, match='gamma_inner must be in'):
         check_gammas(model, cfg.replace(gamma_inner=1.2))
     assert tau_bound_s(model, cfg.replace(gamma_inner=0.0)) >= tau_bound_s(model, cfg)
+    # A State may change what runs (gammas, solver), never what the Model was built from.
+    assert initial_state(model, cfg.replace(gamma_inner=0.3, solver='dynamics')).config \
+        .gamma_inner == 0.3
+    with pytest.raises(ValueError, match=r"sections is 10, the model's 20"):
+        initial_state(model, cfg.replace(sections=10))
+    with pytest.raises(ValueError, match='pillar_height_m'):
+        Simulation(cfg.replace(pillar_height_m=0.05), model=model)
 
 
 # ----- the paper's results --------------------------------------------------------------

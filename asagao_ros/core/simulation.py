@@ -193,7 +193,7 @@ class Simulation:
     ``Simulation(config)`` builds the model of ``config`` (default :class:`SimConfig`) and
     its start; ``Simulation(model=m)`` starts a new day on an existing model (the garden's
     flowers share one), under ``config`` if given (its read-only keys must be the
-    model's). The model's arrays (``topology``, ``spring_i``, ``bloom_positions``, ...) and
+    model's, else ValueError names them). The model's arrays (``topology``, ``spring_i``, ``bloom_positions``, ...) and
     the state's (``positions`` [node_count, 3] m, ``velocities`` [node_count, 3] m/s,
     ``plant_time_h`` [h], ``spring_rest``, ``config``, ...) read as attributes.
     """

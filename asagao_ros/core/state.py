@@ -13,11 +13,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import topology as topo
+from .config import SimConfig
 from .opening import opening_progress, opening_rest_lengths
+from .parameters import PARAMETERS
 from .wilt import WiltSchedule
 
 # Plant times this close to full bloom are full bloom [h] (sums of long steps are not exact).
 OPENING_EPS_H = 1e-9
+# The configuration a Model is built from and no State of it may differ in: the keys
+# read only at start-up (scene, resolution, geometry, mass, springs, bloom shape).
+READ_ONLY_KEYS = tuple(spec.name for spec in PARAMETERS
+                       if spec.read_only and hasattr(SimConfig, spec.name))
 
 
 @dataclass(eq=False)
@@ -46,8 +52,15 @@ class State:
 def initial_state(model, cfg=None):
     """The start of ``model``'s day under ``cfg`` (default the model's configuration):
     the bloom at plant time 0, or with ``start='bud'`` the closed bud at rest at plant
-    time -``bloom_duration_h``. Every array is the State's own."""
+    time -``bloom_duration_h``. Every array is the State's own. Raises ValueError, naming
+    the keys, if ``cfg`` differs from the model's in a read-only key (:data:`READ_ONLY_KEYS`):
+    the model was built for its own."""
     cfg = model.config if cfg is None else cfg
+    differ = [key for key in READ_ONLY_KEYS if getattr(cfg, key) != getattr(model.config, key)]
+    if differ:
+        raise ValueError('a State must keep its Model\'s read-only keys; ' + ', '.join(
+            f'{key} is {getattr(cfg, key)!r}, the model\'s {getattr(model.config, key)!r}'
+            for key in differ))
     schedule = WiltSchedule(cfg.gamma_inner, cfg.gamma_outer,
                             fade_duration_h=cfg.fade_duration_h,
                             decay_rate_a=cfg.decay_rate_a, between_weight=cfg.between_weight)
