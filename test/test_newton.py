@@ -2,14 +2,17 @@
 cross, converged rest states without self-intersection or inverted cells, judged by the
 independent oracle of :mod:`asagao_ros.core.audit`."""
 import dataclasses
+import os
 
 import numpy as np
 import pytest
 
 from asagao_ros.core import audit, contact, newton, projection
 from asagao_ros.core.simulation import SimConfig, Simulation, newton_solve
+from asagao_ros.core.warmup import config_from_params_file
 
 D_HAT = 1e-4
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _mesh_one_triangle():
@@ -156,6 +159,19 @@ def test_a_solve_asked_for_less_than_round_off_stops_stalled_not_at_the_cap():
     e = np.array(sim.last_energies_j)
     assert np.all(e[-newton.STALL_STEPS:] == e[-1])   # the flat steps that ended it
     assert report.residual_n < 1e-9                   # at the floor, not stuck short of it
+
+
+def test_the_accurate_preset_rests_at_every_long_step_where_e_cannot_resolve_the_step():
+    """accurate.yaml (1e-8 N) reaches its tolerance at every long step of the flower's fade.
+    Its last long step ends with a Newton step that changes E (0.02 J) by round-off only;
+    the energy line search alone halved it until the shift hit its ceiling and the solve
+    stalled at 2.2e-8 N. The net force accepts it (ENERGY_ROUNDOFF)."""
+    cfg = config_from_params_file(os.path.join(REPO, 'params', 'accurate.yaml'))[0]
+    assert cfg.residual_tolerance_n == 1e-8 and cfg.solver == 'newton'
+    sim = Simulation(cfg)
+    while sim.plant_time_h < cfg.fade_duration_h - 1e-9:
+        report = sim.long_step()
+        assert report.settled, report.hours
 
 
 def test_tightening_the_tolerance_tenfold_moves_no_node_more_than_a_tenth_of_a_mm():

@@ -36,7 +36,9 @@ over the free nodes' positions. This module finds it by Newton's method:
   against 28-37 ms a factorization, the same solutions to 1e-10.
 - Line search: the step is cut by continuous collision detection (no iterate ever
   crosses), then halved until the energy decreases (Armijo); a tet whose volume would
-  change sign has infinite energy, so no iterate inverts a cell either.
+  change sign has infinite energy, so no iterate inverts a cell either. Where a full
+  step changes E by round-off only (``ENERGY_ROUNDOFF``), it is taken if it lowers the
+  largest net force.
 - Stop: once the largest net force on a free node is below ``residual_tolerance_n``;
   or, stalled (at round-off), after ``STALL_STEPS`` accepted steps in a row that did not
   lower the energy at all; or at the iteration cap.
@@ -82,6 +84,12 @@ BAND_WIDEN_MAX_DOF = 600
 # 9th iteration on, 4,991 steps of the 5,000-iteration cap changed E by exactly 0 and the
 # residual stayed at 1.48e-9 N (158 s); a 1e-7 N solve lowers E by ~1e-14 J a step there.
 STALL_STEPS = 10
+# A trial step whose energy change is within this fraction of E is below E's resolution
+# (its round-off: single ulps, ~3.5e-18 J on the flower's 0.02 J); the line search then
+# asks the net force instead. Measured on accurate.yaml's (1e-8 N) last long step: its
+# Newton step from 1.7e-8 N changed E by +-1e-17 J, was halved 7-26 times a trial, and
+# the shift those cuts raised reached MU_CEILING before the solve stalled at 2.2e-8 N.
+ENERGY_ROUNDOFF = 1e-14
 
 
 @dataclass
@@ -798,6 +806,7 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
         raise FloatingPointError('the rest-state solve started from a state in contact or '
                                  'with an inverted cell (infinite barrier energy)')
     g = np.empty(problem.dof_count)
+    g_trial = np.empty_like(g)
     dx = np.empty_like(x)
     residual = _gather(terms.grad, rank, g)
     iterations = factorizations = cuts = 0
@@ -823,11 +832,21 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
             alpha = 1.0
         if alpha < 1.0:
             cuts += 1
+        verified = None   # the terms at xt, where the net force and not E accepted it
+        first = True
         while alpha > 1e-12:
             xt = x + alpha * dx
             et = energy.value(xt, pt, ee)
             if et <= terms.energy + ARMIJO_C * alpha * slope:
                 break
+            if first and abs(et - terms.energy) <= ENERGY_ROUNDOFF * abs(terms.energy):
+                # E cannot resolve this step (its change is round-off), so the largest
+                # net force decides: a full step that lowers it is taken.
+                trial = energy.terms(xt, pt, ee)
+                if _gather(trial.grad, rank, g_trial) < residual:
+                    verified = trial
+                    break
+            first = False
             alpha *= 0.5
         else:
             stalled = True
@@ -835,8 +854,8 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
         x[:] = xt
         last_move = alpha * longest if longest <= max_move_m else alpha * max_move_m
         iterations += 1
-        flat = flat + 1 if not et < terms.energy else 0
-        terms = energy.terms(x, pt, ee)
+        flat = flat + 1 if not (et < terms.energy or verified is not None) else 0
+        terms = verified if verified is not None else energy.terms(x, pt, ee)
         residual = _gather(terms.grad, rank, g)
         if record_energy:
             energies.append(terms.energy)
