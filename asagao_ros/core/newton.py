@@ -89,6 +89,7 @@ STALL_STEPS = 10
 # asks the net force instead. Measured on accurate.yaml's (1e-8 N) last long step: its
 # Newton step from 1.7e-8 N changed E by +-1e-17 J, was halved 7-26 times a trial, and
 # the shift those cuts raised reached MU_CEILING before the solve stalled at 2.2e-8 N.
+# Such a step may raise E by that round-off: E is monotone to within it.
 ENERGY_ROUNDOFF = 1e-14
 
 

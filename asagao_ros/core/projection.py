@@ -17,10 +17,12 @@ relative positions. Both projections below work there:
   (g lies in it). The eigenvalues are read off the block itself (its Rayleigh quotients
   on those modes), so the projection needs only two 3 x 3 symmetric eigenproblems.
 
-Both give the block's own eigen-projection: measured on 3,232 tet blocks of the flower's
-first three long steps against a 12 x 12 LAPACK ``eigh``, 2.6e-14 of the block's largest
+Both give the block's own eigen-projection. Measured on the flower's first three long
+steps against a 12 x 12 LAPACK ``eigh``: 3,232 tet blocks 2.6e-14 of the block's largest
 entry apart, 9 us against 57 us a block (a 12 x 12 ``eigh`` here costs 30-60 us in NumPy
-or Numba alike, most of it not arithmetic).
+or Numba alike, most of it not arithmetic); 594 pair blocks 6e-9 apart, 28-32 us, the
+difference being the round-off of a central-difference block in its translations, which
+the 9 x 9 form drops.
 """
 import math
 
