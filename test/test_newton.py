@@ -463,6 +463,37 @@ def test_block_cholesky_matches_a_dense_solve_and_refuses_an_indefinite_matrix()
                                rtol=1e-9, atol=1e-12)
 
 
+def test_the_fill_reducing_order_is_the_minimum_degree_order_of_a_complete_lu():
+    """fill_reducing_rank takes SuperLU's column order from an incomplete LU that drops
+    every off-diagonal entry (cheaper): it must be the order the complete LU chooses, on
+    the flower's free-node spring graph with contacts joining far nodes as the curled
+    petal does, and it must cut L's fill against the natural order."""
+    import scipy.sparse
+    import scipy.sparse.linalg
+    from asagao_ros.core import block_cholesky
+    sim = Simulation(SimConfig(scene='flower'))
+    problem = sim.state.moves.rest_problem
+    n = problem.dof_count // 3
+    rng = np.random.default_rng(11)
+    contacts = rng.integers(0, n, size=(60, 2))
+    contacts = contacts[contacts[:, 0] != contacts[:, 1]]
+    pairs = np.concatenate([problem.spring_pairs, contacts])
+    rank = block_cholesky.fill_reducing_rank(n, pairs[:, 0], pairs[:, 1])
+    indptr, indices, data = block_cholesky._dominant_csc(n, pairs[:, 0], pairs[:, 1])
+    dominant = scipy.sparse.csc_matrix((data, indices, indptr), shape=(n, n))
+    complete = scipy.sparse.linalg.splu(dominant, permc_spec='MMD_AT_PLUS_A',
+                                        diag_pivot_thresh=0.0,
+                                        options=dict(SymmetricMode=True))
+    np.testing.assert_array_equal(rank, complete.perm_c)
+
+    def fill(position):
+        a, b = position[pairs[:, 0]], position[pairs[:, 1]]
+        colptr, rows, _ = block_cholesky.upper_pattern(n, np.minimum(a, b), np.maximum(a, b))
+        return int(block_cholesky.symbolic(n, colptr, rows)[1][-1])
+
+    assert fill(rank) < 0.7 * fill(np.arange(n))   # measured 17,705 against 30,908 blocks
+
+
 def test_a_long_step_in_one_iteration_slices_rests_where_one_call_rests():
     """As the live node plays it (Player: a few iterations a frame): the slices carry the
     shift and the candidate lists, and end at the one-call rest state."""

@@ -38,14 +38,17 @@ def fill_reducing_rank(node_count, pair_a, pair_b):
                                           np.asarray(pair_b, np.int64))
     dominant = scipy.sparse.csc_matrix((data, indices, indptr), shape=(n, n))
     # In symmetric mode SuperLU fixes the column order before the numeric factorization
-    # (no postorder of the tree), so that factorization is paid for and thrown away:
-    # single-column supernodes and panels make it cheapest (measured on the flower's fade:
-    # 3.3 ms against 5.1 ms a call, the same 355 permutations).
-    lu = scipy.sparse.linalg.splu(dominant, permc_spec='MMD_AT_PLUS_A',
-                                  diag_pivot_thresh=0.0, relax=1, panel_size=1,
-                                  options=dict(SymmetricMode=True))
+    # (no postorder of the tree), so that factorization is paid for and thrown away. Its
+    # incomplete LU with every off-diagonal entry dropped (drop_tol 1 of a column's
+    # largest, the diagonal here) and single-column supernodes and panels is the
+    # cheapest: measured on whole flower fades (gamma_i 0.5 / 0.7 / 0.8 / 0.95), the same
+    # permutation as the complete LU's for all 5,851 orders, 1.4 ms against 2.3 ms a call.
+    ilu = scipy.sparse.linalg.spilu(dominant, permc_spec='MMD_AT_PLUS_A',
+                                    diag_pivot_thresh=0.0, relax=1, panel_size=1,
+                                    drop_tol=1.0, fill_factor=1.0,
+                                    options=dict(SymmetricMode=True))
     # scipy's perm_c[j] is the position at which column (node) j is eliminated.
-    return np.ascontiguousarray(lu.perm_c, dtype=np.int64)
+    return np.ascontiguousarray(ilu.perm_c, dtype=np.int64)
 
 
 @njit(cache=True)
