@@ -41,8 +41,9 @@ def fill_reducing_rank(node_count, pair_a, pair_b):
     # (no postorder of the tree), so that factorization is paid for and thrown away. Its
     # incomplete LU with every off-diagonal entry dropped (drop_tol 1 of a column's
     # largest, the diagonal here) and single-column supernodes and panels is the
-    # cheapest: measured on whole flower fades (gamma_i 0.5 / 0.7 / 0.8 / 0.95), the same
-    # permutation as the complete LU's for all 5,851 orders, 1.4 ms against 2.3 ms a call.
+    # cheapest: on whole flower fades (gamma_i 0.5 / 0.7 / 0.8 / 0.95) the same
+    # permutation as the complete LU's for all 5,851 orders, and over the default fade's
+    # 312 orders 1.0 ms against 2.2 ms a call (1.9x, median of 5 interleaved rounds).
     ilu = scipy.sparse.linalg.spilu(dominant, permc_spec='MMD_AT_PLUS_A',
                                     diag_pivot_thresh=0.0, relax=1, panel_size=1,
                                     drop_tol=1.0, fill_factor=1.0,
