@@ -44,7 +44,7 @@ import os
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
 from asagao_ros.core import parameters as table
@@ -210,6 +210,16 @@ NEWTON_SETS = st.fixed_dictionaries({
           phases=(Phase.explicit, Phase.generate),
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(NEWTON_SETS)
+# Every knob at its minimum: the 1 Pa cell barrier lets a tet reach 1.7e-16 of its bloom
+# volume, whose barrier blocks (2.8e22 N/m) stayed indefinite by round-off past the fixed
+# 1e6 N/m shift ceiling on an AMD EPYC (FloatingPointError; newton.HESSIAN_ROUNDOFF).
+@example(drawn={'gamma_inner': 0.95, 'gamma_outer': 0.0, 'k_pillar_along': 1.0,
+                'k_pillar_across': 1.0, 'k_pillar_diagonal': 1.0, 'node_mass_kg': 1e-08,
+                'gravity_mps2': 0.0, 'sections': 2, 'tau_s': 1e-07,
+                'residual_tolerance_n': 1e-09, 'barrier_distance_m': 1e-06,
+                'barrier_stiffness': 1.0, 'cell_volume_activation': 0.001,
+                'cell_volume_stiffness_pa': 1.0, 'start': 'bloom', 'bloom_duration_h': 1.0,
+                'opening_long_step_h': 1.0})
 def test_every_newton_parameter_set_rests_without_crossing_or_inverting_or_is_refused(
         capped_core, drawn):
     """solver newton over its whole parameter space: two long steps (the second after

@@ -68,6 +68,12 @@ ARMIJO_C = 1e-4
 # length, lowered 10x after a full step, 0 below its floor.
 MU_FLOOR = 1e-2
 MU_CEILING = 1e6
+# ... or this fraction of the Hessian's largest block entry, if that is higher: a shift
+# only has to cover the round-off of the projected blocks (~1e-16 of their entries), and
+# a barrier block can exceed any fixed ceiling's reach. Measured on a pillar at the
+# parameters' minimums (cell barrier 1 Pa at 0.1 %): a tet squeezed to 1.7e-16 of its
+# bloom volume gave blocks of 2.8e22 N/m, still indefinite at 1e6 N/m after projection.
+HESSIAN_ROUNDOFF = 1e-10
 # The largest shift [N/m] tried on the exact Hessian before the barrier blocks are
 # projected, and on that before the springs are: a third of the membrane springs' 3 N/m, so the soft modes keep their
 # curvature. Measured on the flower's first long step: 59 iterations, against 166 when
@@ -590,8 +596,8 @@ class _Energy:
         allows, in three rungs: the exact Hessian with the smallest shift mu' >= mu (10x
         steps from MU_FLOOR) up to MU_SOFT_MAX; with contact or cell terms, their blocks
         projected to PSD, the shift again from mu up to MU_SOFT_MAX; then the springs
-        projected too, the shift from mu up to MU_CEILING. Returns (p, mu',
-        factorizations)."""
+        projected too, the shift from mu up to MU_CEILING (or HESSIAN_ROUNDOFF of the
+        largest barrier block entry, if higher). Returns (p, mu', factorizations)."""
         problem = self.p
         n = problem.dof_count
         needed = _term_bandwidth(problem.node_rank, terms.term_nodes, terms.term_count)
@@ -604,6 +610,10 @@ class _Energy:
         matrix = by_block = None
         stale = True   # the sparse matrix's blocks are not this rung's
         shift = mu
+        ceiling = MU_CEILING
+        if terms.term_count:
+            ceiling = max(ceiling, HESSIAN_ROUNDOFF
+                          * float(np.abs(term_blocks[:terms.term_count]).max()))
         while True:
             factorizations += 1
             if band:
@@ -664,11 +674,11 @@ class _Energy:
                               np.zeros_like(terms.grad), spring_blocks, True)
                 stale = True
                 shift = mu
-            elif shift >= MU_CEILING:
+            elif shift >= ceiling:
                 # A numerical failure of the state, reported as the node and the
                 # renderer report a non-finite one.
                 raise FloatingPointError('the rest-state Hessian stayed indefinite up to '
-                                         f'a shift of {MU_CEILING} N/m')
+                                         f'a shift of {ceiling:.3g} N/m')
 
 
     def _block_order(self, terms):
@@ -771,7 +781,7 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
     ``lists`` and ``mu``): a solve cut into slices keeps its shift and its candidates
     instead of restarting both (a broad phase, ~0.1 s on the flower, per slice).
     Raises FloatingPointError on a non-finite state or a Hessian that no shift up to
-    MU_CEILING makes definite.
+    MU_CEILING (or HESSIAN_ROUNDOFF of its largest barrier block entry) makes definite.
     """
     with _one_blas_thread():
         return _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
