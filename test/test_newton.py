@@ -467,7 +467,8 @@ def test_the_fill_reducing_order_is_the_minimum_degree_order_of_a_complete_lu():
     """fill_reducing_rank takes SuperLU's column order from an incomplete LU that drops
     every off-diagonal entry (cheaper): it must be the order the complete LU chooses, on
     the flower's free-node spring graph with contacts joining far nodes as the curled
-    petal does, and it must cut L's fill against the natural order."""
+    petal does, and it must cut L's fill against the band order (the springs' reverse
+    Cuthill-McKee, in which the problem numbers its nodes)."""
     import scipy.sparse
     import scipy.sparse.linalg
     from asagao_ros.core import block_cholesky
@@ -491,7 +492,8 @@ def test_the_fill_reducing_order_is_the_minimum_degree_order_of_a_complete_lu():
         colptr, rows, _ = block_cholesky.upper_pattern(n, np.minimum(a, b), np.maximum(a, b))
         return int(block_cholesky.symbolic(n, colptr, rows)[1][-1])
 
-    assert fill(rank) < 0.7 * fill(np.arange(n))   # measured 17,705 against 30,908 blocks
+    band_order = np.arange(n)
+    assert fill(rank) < 0.7 * fill(band_order)   # measured 17,705 against 30,908 blocks
 
 
 def test_a_long_step_in_one_iteration_slices_rests_where_one_call_rests():

@@ -68,7 +68,7 @@ ARMIJO_C = 1e-4
 # length, lowered 10x after a full step, 0 below its floor.
 MU_FLOOR = 1e-2
 MU_CEILING = 1e6
-# ... or this fraction of the Hessian's largest block entry, if that is higher: a shift
+# ... or this fraction of the largest contact or cell block entry, if higher: a shift
 # only has to cover the round-off of the projected blocks (~1e-16 of their entries), and
 # a barrier block can exceed any fixed ceiling's reach. Measured on a pillar at the
 # parameters' minimums (cell barrier 1 Pa at 0.1 %): a tet squeezed to 1.7e-16 of its
