@@ -2,8 +2,9 @@
 # bud (upright pillars, plant time -2 h) through its opening to full bloom (plant time 0),
 # then the fade to 5 h, every long step solved to rest (newton) with the same contact and
 # cell barriers. Measured (bench/day.py, msg_docs/measurements.md#the-day, 2026-12-17): 526
-# Newton iterations (the opening 92), 1.54x the fade's time; every long step converged, 0
-# exact self-intersections and 0 inverted cells at every one.
+# Newton iterations (the opening 92), 1.54x the fade's time; on today's core (an AMD EPYC)
+# 1,141 iterations, 4.0x the fade's (its fade takes a dearer path); every long step
+# converged, 0 exact self-intersections and 0 inverted cells at every one.
 # Every key is a parameter of asagao_sim (msg_docs/asagao_sim.md); floats keep a decimal point.
 /**:
   ros__parameters:
