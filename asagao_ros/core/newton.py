@@ -610,10 +610,6 @@ class _Energy:
         matrix = by_block = None
         stale = True   # the sparse matrix's blocks are not this rung's
         shift = mu
-        ceiling = MU_CEILING
-        if terms.term_count:
-            ceiling = max(ceiling, HESSIAN_ROUNDOFF
-                          * float(np.abs(term_blocks[:terms.term_count]).max()))
         while True:
             factorizations += 1
             if band:
@@ -674,11 +670,11 @@ class _Energy:
                               np.zeros_like(terms.grad), spring_blocks, True)
                 stale = True
                 shift = mu
-            elif shift >= ceiling:
+            elif shift >= MU_CEILING and shift >= _shift_ceiling(terms):
                 # A numerical failure of the state, reported as the node and the
                 # renderer report a non-finite one.
                 raise FloatingPointError('the rest-state Hessian stayed indefinite up to '
-                                         f'a shift of {ceiling:.3g} N/m')
+                                         f'a shift of {_shift_ceiling(terms):.3g} N/m')
 
 
     def _block_order(self, terms):
@@ -701,6 +697,16 @@ class _Energy:
             self._matrix = rows, cols, block_cholesky.BlockMatrix(self.p.dof_count // 3,
                                                                   rows, cols, values)
         return self._matrix[2]
+
+
+def _shift_ceiling(terms):
+    """The largest shift [N/m] tried: MU_CEILING, or HESSIAN_ROUNDOFF of the largest
+    contact or cell block entry of ``terms`` if higher (only asked once the shift has
+    reached MU_CEILING, so the scan stays out of the common iteration)."""
+    if not terms.term_count:
+        return MU_CEILING
+    return max(MU_CEILING,
+               HESSIAN_ROUNDOFF * float(np.abs(terms.term_blocks[:terms.term_count]).max()))
 
 
 def _block_order(problem, extra):
