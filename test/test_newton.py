@@ -413,7 +413,60 @@ def test_the_contact_filter_keeps_every_pair_that_comes_within_d_hat_along_a_ste
                     checked += 1
                     assert (kind, a, b) in kept
             x = x + rng.uniform(0.5, 1.0) * dx
+        assert lists.updates > 0   # node-by-node updates were exercised, not only builds
     assert checked > 100   # the meshes are dense enough to test something
+
+
+def test_lists_kept_node_by_node_hold_every_pair_a_whole_build_finds_in_canonical_order():
+    """Along a drifting sequence of steps the candidate lists, updated only for the
+    nodes that left their reach, hold every pair a whole broad phase of the same step
+    finds (boxes grown by d_hat / 2), each once, in ascending key order."""
+    rng = np.random.default_rng(11)
+    d_hat = 2e-4
+    updates = 0
+    for _ in range(4):
+        n = 80
+        x = rng.random((n, 3)) * 5e-3
+        near = np.argsort(np.linalg.norm(x[:, None] - x[None], axis=2), axis=1)[:, 1:3]
+        triangles = np.array([[i, *near[i]] for i in rng.choice(n, 60, replace=False)],
+                             np.int32)
+        mesh = contact.surface_mesh(triangles)
+        free = rng.random(n) < 0.7
+        lists = contact.CandidateLists(mesh, free, d_hat, skin=1e-3)
+        # A few nodes drift far each step (most broad phases follow a few tip nodes).
+        fast = rng.random(n) < 0.15
+        for _step in range(12):
+            dx = (rng.standard_normal((n, 3)) * np.where(fast, 3e-4, 3e-5)[:, None]
+                  * free[:, None])
+            pt, ee = lists.along(x, dx)
+            whole_pt, whole_ee = contact.candidate_pairs(x, dx, mesh, free, d_hat)
+            for kept, whole, count in ((pt, whole_pt, len(mesh[2])), (ee, whole_ee,
+                                                                    len(mesh[1]))):
+                assert np.all(np.diff(contact.pair_keys(kept, count)) > 0)
+                assert set(map(tuple, whole)) <= set(map(tuple, kept))
+            x = x + dx
+        updates += lists.updates
+    assert updates > 10
+
+
+def test_the_flowers_path_does_not_depend_on_the_broad_phase_or_on_skipped_factorizations(
+        monkeypatch):
+    """The first long step of the flower (contacts and refused factorizations) rests
+    bit for bit where it rests with whole rebuilds of 2 mm skin lists at every broad
+    phase and every shift tried: the lists' canonical order makes the barrier's sums
+    independent of the broad phase, and the shifts skipped are ones that fail."""
+    def first_long_step():
+        sim = Simulation(SimConfig(scene='flower'))
+        report = sim.long_step()
+        return sim.positions.copy(), report
+
+    x_default, default = first_long_step()
+    monkeypatch.setattr(contact, 'CANDIDATE_SKIN_M', 2e-3)
+    monkeypatch.setattr(contact, 'PARTIAL_UPDATE_MAX_FRACTION', 0.0)
+    monkeypatch.setattr(newton, 'INDEFINITE_MARGIN', 0.0)
+    x_plain, plain = first_long_step()
+    assert np.array_equal(x_default, x_plain)
+    assert default.short_steps == plain.short_steps
 
 
 def test_block_cholesky_matches_a_dense_solve_and_refuses_an_indefinite_matrix():
@@ -461,6 +514,50 @@ def test_block_cholesky_matches_a_dense_solve_and_refuses_an_indefinite_matrix()
     np.testing.assert_allclose(solution[rank].ravel(),
                                np.linalg.solve(dense + 2.1 * np.eye(n), rhs.ravel()),
                                rtol=1e-9, atol=1e-12)
+
+
+def test_a_refused_factorization_bounds_the_shift_still_too_small():
+    """A factorization refused at a shift s reports t (block_cholesky.indefinite_shift)
+    with the matrix indefinite at every shift below s + t: t never exceeds the exact
+    -lambda_min - s, and it is not vacuous (over half of the exact value on these
+    matrices with one to three negative modes)."""
+    rng = np.random.default_rng(5)
+    nodes = 30
+    n = 3 * nodes
+    pairs = [(i, (i + 1) % nodes) for i in range(nodes)] + [(i, (i + 5) % nodes)
+                                                            for i in range(0, nodes, 4)]
+    rank = newton.block_cholesky.fill_reducing_rank(nodes, *np.array(pairs).T)
+    ratios = []
+    for trial in range(20):
+        dense = np.zeros((n, n))
+        for i, j in pairs:
+            g = rng.normal(size=(3, 3))
+            block = g @ g.T + (0.2 * np.eye(3) if trial % 2 else 0.0)
+            for a, b, sign in ((i, i, 1.5), (j, j, 1.5), (i, j, -1), (j, i, -1)):
+                dense[3 * a:3 * a + 3, 3 * b:3 * b + 3] += sign * block
+        # Soften one to three nodes' blocks until their modes go negative.
+        for node in rng.choice(nodes, 1 + trial % 3, replace=False):
+            dense[3 * node:3 * node + 3, 3 * node:3 * node + 3] -= rng.uniform(2, 8) * np.eye(3)
+        least = np.linalg.eigvalsh(dense)[0]
+        if not least < 0:
+            continue
+        rows, cols, vals = [], [], []
+        for p in range(nodes):
+            for q in range(nodes):
+                block = dense[3 * p:3 * p + 3, 3 * q:3 * q + 3]
+                if rank[p] <= rank[q] and np.any(block):
+                    rows.append(rank[p])
+                    cols.append(rank[q])
+                    vals.append(block)
+        matrix = newton.block_cholesky.BlockMatrix(nodes, np.array(rows), np.array(cols),
+                                                   np.array(vals))
+        for shift in (0.0, 0.5 * -least):
+            assert matrix.solve_shifted(shift, np.ones((nodes, 3))) is None
+            exact = -least - shift
+            assert 0.0 < matrix.indefinite_by <= exact * (1 + 1e-9)
+            ratios.append(matrix.indefinite_by / exact)
+        assert matrix.solve_shifted(-least * 1.01, np.ones((nodes, 3))) is not None
+    assert len(ratios) >= 20 and np.median(ratios) > 0.5, ratios
 
 
 def test_the_fill_reducing_order_is_the_minimum_degree_order_of_a_complete_lu():

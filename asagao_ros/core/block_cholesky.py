@@ -9,7 +9,9 @@ Goulart et al., OSQP; after T. A. Davis, "Direct Methods for Sparse Linear Syste
 2006, ch. 4) with scalars replaced by blocks: L unit lower triangular of 3 x 3 blocks, D
 block diagonal. By Sylvester's law of inertia the matrix is positive definite iff every
 D block is, and the factorization stops at the first D block that is not, so a matrix that
-is not definite costs only the rows up to its first bad pivot.
+is not definite costs only the rows up to its first bad pivot; that pivot also bounds how
+much more shift the matrix still needs (:func:`indefinite_shift`), so the solver skips
+shifts that would fail.
 
 Ordering: fill-reducing for each matrix's own pattern (:func:`fill_reducing_rank`,
 SuperLU's multiple minimum degree on the node graph, a few ms on the flower). An order
@@ -229,15 +231,17 @@ def _spd_inverse(d, out):
 # Reassociation and contraction (FMA) only: no finite-math assumption, so a NaN pivot
 # still fails the definiteness test.
 @njit(cache=True, fastmath={'reassoc', 'contract'})
-def factor(n, colptr, rows, values, shift, parent, lcolptr, lrows, lvalues, dinv):
+def factor(n, colptr, rows, values, shift, parent, lcolptr, lrows, lvalues, dinv, pivot,
+           fill):
     """L D L^T of the upper block matrix plus ``shift`` I into ``lrows``/``lvalues``
     [lcolptr[n]] (L's blocks, column by column) and ``dinv`` [n, 3, 3] (D's inverses).
-    Returns False at the first D block that is not positive definite (then the matrix
-    plus the shift is not; the outputs are then partial)."""
+    Returns -1, or the first block k whose D block is not positive definite (then the
+    matrix plus the shift is not): that block is then in ``pivot`` [3, 3], L's columns
+    hold their rows up to k, column c's in lrows[lcolptr[c]:fill[c]] (``fill`` [n], work)."""
     marked = np.zeros(n, np.bool_)
     pattern = np.empty(n, np.int64)
     path = np.empty(n, np.int64)
-    fill = lcolptr[:-1].copy()
+    fill[:] = lcolptr[:-1]
     y = np.zeros((n, 3, 3))
     d = np.empty((3, 3))
     lkc = np.empty((3, 3))
@@ -313,8 +317,36 @@ def factor(n, colptr, rows, values, shift, parent, lcolptr, lrows, lvalues, dinv
             fill[c] += 1
             marked[c] = False
         if not _spd_inverse(d, dinv[k]):
-            return False
-    return True
+            pivot[:, :] = d
+            return k
+    return -1
+
+
+@njit(cache=True)
+def indefinite_shift(k, pivot, lcolptr, fill, lrows, lvalues):
+    """After :func:`factor` failed at block k with Schur complement ``pivot``: t [N/m]
+    such that the matrix plus (shift + s) I is not positive definite for any s < t (0 if
+    the pivot has no negative eigenvalue). With v the unit eigenvector of the pivot's
+    least eigenvalue lambda < 0 and w = L^-T (v at block k), w^T (A + shift I) w =
+    v^T D_k v = lambda, so the Rayleigh quotient lambda / |w|^2 bounds the least
+    eigenvalue from above: t = -lambda / |w|^2. L's columns before k hold exactly their
+    rows up to k at the failure (up to ``fill``), and w needs no more than them."""
+    lam, vec = np.linalg.eigh(0.5 * (pivot + pivot.T))
+    if not lam[0] < 0.0:
+        return 0.0
+    w = np.zeros((k + 1, 3))
+    for a in range(3):
+        w[k, a] = vec[a, 0]
+    for c in range(k - 1, -1, -1):
+        for q in range(lcolptr[c], fill[c]):
+            r = lrows[q]
+            for a in range(3):
+                w[c, a] -= (lvalues[q, 0, a] * w[r, 0] + lvalues[q, 1, a] * w[r, 1]
+                            + lvalues[q, 2, a] * w[r, 2])
+    norm2 = 0.0
+    for c in range(k + 1):
+        norm2 += w[c, 0] ** 2 + w[c, 1] ** 2 + w[c, 2] ** 2
+    return -lam[0] / norm2
 
 
 @njit(cache=True)
@@ -354,6 +386,11 @@ class BlockMatrix:
         self.lrows = np.empty(size, np.int64)
         self.lvalues = np.empty((size, 3, 3))
         self.dinv = np.empty((self.n, 3, 3))
+        self._pivot = np.empty((3, 3))
+        self._fill = np.empty(self.n, np.int64)
+        # After a failed solve: a shift increase [N/m] below which the matrix stays
+        # indefinite (:func:`indefinite_shift`).
+        self.indefinite_by = 0.0
 
     def set_values(self, block_values):
         """New blocks [m, 3, 3] for the triplets this matrix was built from (same rows
@@ -363,9 +400,14 @@ class BlockMatrix:
 
     def solve_shifted(self, shift, rhs):
         """x [n, 3] with (A + shift I) x = rhs [n, 3] if that matrix is positive
-        definite, else None."""
-        if not factor(self.n, self.colptr, self.rows, self.values, float(shift),
-                      self.parent, self.lcolptr, self.lrows, self.lvalues, self.dinv):
+        definite, else None (and :attr:`indefinite_by` set)."""
+        failed = factor(self.n, self.colptr, self.rows, self.values, float(shift),
+                        self.parent, self.lcolptr, self.lrows, self.lvalues, self.dinv,
+                        self._pivot, self._fill)
+        if failed >= 0:
+            self.indefinite_by = indefinite_shift(failed, self._pivot, self.lcolptr,
+                                                  self._fill, self.lrows, self.lvalues)
             return None
+        self.indefinite_by = 0.0
         return solve(self.n, self.lcolptr, self.lrows, self.lvalues, self.dinv,
                      np.ascontiguousarray(rhs, dtype=np.float64))

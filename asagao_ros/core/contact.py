@@ -228,13 +228,14 @@ def _bin_boxes(lo, hi, o0, o1, o2, inv_h, d0, d1, d2, start, items, fill):
 
 
 @njit(cache=True)
-def _grid_pairs(ids_a, lo_a, hi_a, elem_a, ids_b, lo_b, hi_b, elem_b, skip_b, out, count):
+def _grid_pairs(ids_a, lo_a, hi_a, elem_a, skip_a, ids_b, lo_b, hi_b, elem_b, skip_b, out,
+                count):
     """Pairs (ids_a[p], ids_b[q]) whose boxes overlap and that share no node, by a
     uniform grid: every b box is binned into the cells it touches, every a box looks in its cells,
     and a pair is kept only in the cell holding the low corner of the two boxes'
-    intersection, so it is found once. A pair whose b element is in ``skip_b`` with an
-    id <= a's is left out (it is found the other way round when both sides are the same
-    set). Scalars, not small arrays, hold the grid and the a box: measured 7x faster on
+    intersection, so it is found once. A pair whose a element is in ``skip_a`` and whose
+    b element is in ``skip_b`` with an id <= a's is left out (it is found the other way
+    round where both sides hold it). Scalars, not small arrays, hold the grid and the a box: measured 7x faster on
     the flower (15 against 107 ms for its edge-edge candidates), the same pairs in the
     same order."""
     na, nb = lo_a.shape[0], lo_b.shape[0]
@@ -246,11 +247,14 @@ def _grid_pairs(ids_a, lo_a, hi_a, elem_a, ids_b, lo_b, hi_b, elem_b, skip_b, ou
     t0 = max(hi_a[:, 0].max(), hi_b[:, 0].max())
     t1 = max(hi_a[:, 1].max(), hi_b[:, 1].max())
     t2 = max(hi_a[:, 2].max(), hi_b[:, 2].max())
-    # Cells twice the mean box extent: a long box spans several cells, most span one or two.
-    h = 0.0
+    # Cells twice the larger side's mean box extent: a long box spans several cells, most
+    # span one or two (a few point boxes binned for many triangles keep the triangles' scale).
+    h_a = h = 0.0
     for q in range(nb):
         h += max(hi_b[q, 0] - lo_b[q, 0], hi_b[q, 1] - lo_b[q, 1], hi_b[q, 2] - lo_b[q, 2])
-    h = max(2.0 * h / nb, 1e-12)
+    for p in range(na):
+        h_a += max(hi_a[p, 0] - lo_a[p, 0], hi_a[p, 1] - lo_a[p, 1], hi_a[p, 2] - lo_a[p, 2])
+    h = max(2.0 * max(h / nb, h_a / na), 1e-12)
     # A far-flung node makes the scene huge: grow the cells until there are few of them.
     while True:
         d0 = int((t0 - o0) / h) + 1
@@ -268,6 +272,14 @@ def _grid_pairs(ids_a, lo_a, hi_a, elem_a, ids_b, lo_b, hi_b, elem_b, skip_b, ou
         start[c + 1] += start[c]
     items = np.empty(start[cells], np.int64)
     _bin_boxes(lo_b, hi_b, o0, o1, o2, inv_h, d0, d1, d2, start, items, start[:-1].copy())
+    # Each cell's boxes copied out in cell order, so the hot loop reads memory in sequence
+    # rather than gathering rows of lo_b and hi_b.
+    packed = np.empty((items.shape[0], 6))
+    for k in range(items.shape[0]):
+        q = items[k]
+        for m in range(3):
+            packed[k, m] = lo_b[q, m]
+            packed[k, 3 + m] = hi_b[q, m]
     ka = elem_a.shape[1]
     kb = elem_b.shape[1]
     for p in range(na):
@@ -280,21 +292,23 @@ def _grid_pairs(ids_a, lo_a, hi_a, elem_a, ids_b, lo_b, hi_b, elem_b, skip_b, ou
         z0 = _cell_index(la2, o2, inv_h, d2)
         z1 = _cell_index(ha2, o2, inv_h, d2)
         a = ids_a[p]
+        first = count
         for cx in range(x0, x1 + 1):
             for cy in range(y0, y1 + 1):
                 for cz in range(z0, z1 + 1):
                     c = (cx * d1 + cy) * d2 + cz
                     for k in range(start[c], start[c + 1]):
-                        q = items[k]
-                        if (la0 > hi_b[q, 0] or lo_b[q, 0] > ha0 or la1 > hi_b[q, 1]
-                                or lo_b[q, 1] > ha1 or la2 > hi_b[q, 2] or lo_b[q, 2] > ha2):
+                        lb0, lb1, lb2 = packed[k, 0], packed[k, 1], packed[k, 2]
+                        # One branch, not six: most boxes in a cell miss a's on some axis.
+                        if not ((la0 <= packed[k, 3]) & (lb0 <= ha0) & (la1 <= packed[k, 4])
+                                & (lb1 <= ha1) & (la2 <= packed[k, 5]) & (lb2 <= ha2)):
                             continue
-                        if (_cell_index(max(la0, lo_b[q, 0]), o0, inv_h, d0) != cx
-                                or _cell_index(max(la1, lo_b[q, 1]), o1, inv_h, d1) != cy
-                                or _cell_index(max(la2, lo_b[q, 2]), o2, inv_h, d2) != cz):
+                        if (_cell_index(max(la0, lb0), o0, inv_h, d0) != cx
+                                or _cell_index(max(la1, lb1), o1, inv_h, d1) != cy
+                                or _cell_index(max(la2, lb2), o2, inv_h, d2) != cz):
                             continue
-                        b = ids_b[q]
-                        if skip_b[b] and b <= a:
+                        b = ids_b[items[k]]
+                        if skip_a[a] and skip_b[b] and b <= a:
                             continue
                         shared = False
                         for u in range(ka):
@@ -306,17 +320,35 @@ def _grid_pairs(ids_a, lo_a, hi_a, elem_a, ids_b, lo_b, hi_b, elem_b, skip_b, ou
                             out[count, 0] = a
                             out[count, 1] = b
                         count += 1
+        # a's pairs by b (insertion sort: a few dozen at most): the list's order is then
+        # a function of the pair set alone, not of the grid, the skin or x, so the
+        # barrier's sums and the solver's path do not depend on the broad phase.
+        if count <= out.shape[0]:
+            for k in range(first + 1, count):
+                b = out[k, 1]
+                m = k - 1
+                while m >= first and out[m, 1] > b:
+                    out[m + 1, 1] = out[m, 1]
+                    m -= 1
+                out[m + 1, 1] = b
     return count
 
 
-def _pairs(x, dx, pad, elem_a, ids_a, elem_b, ids_b, skip_b):
+def _pairs(x, dx, pad, elem_a, ids_a, elem_b, ids_b, skip_a=None, skip_b=None):
+    """:func:`_grid_pairs` of the elements ``ids_a`` of elem_a and ``ids_b`` of elem_b,
+    boxes swept from x along dx and grown by pad [m]; no pair skipped unless both masks
+    are given."""
+    if skip_a is None:
+        skip_a = np.zeros(elem_a.shape[0], np.bool_)
+        skip_b = np.zeros(elem_b.shape[0], np.bool_)
     lo_a, hi_a = _boxes(x, dx, elem_a[ids_a], pad)
     lo_b, hi_b = _boxes(x, dx, elem_b[ids_b], pad)
     out = np.empty((65536, 2), np.int32)
-    count = _grid_pairs(ids_a, lo_a, hi_a, elem_a, ids_b, lo_b, hi_b, elem_b, skip_b, out, 0)
+    args = (ids_a, lo_a, hi_a, elem_a, skip_a, ids_b, lo_b, hi_b, elem_b, skip_b)
+    count = _grid_pairs(*args, out, 0)
     if count > out.shape[0]:
         out = np.empty((count, 2), np.int32)
-        _grid_pairs(ids_a, lo_a, hi_a, elem_a, ids_b, lo_b, hi_b, elem_b, skip_b, out, 0)
+        _grid_pairs(*args, out, 0)
     return out[:count]
 
 
@@ -336,12 +368,21 @@ def candidate_pairs(x, dx, mesh, free_mask, d_hat):
                               ('t', moving_t))}
     every_t = np.arange(triangles.shape[0], dtype=np.int64)
     every_e = np.arange(edges.shape[0], dtype=np.int64)
-    no_skip_t = np.zeros(triangles.shape[0], np.bool_)
     pt = np.concatenate([
-        _pairs(x, dx, pad, points, ids['v'], triangles, every_t, no_skip_t),
-        _pairs(x, dx, pad, points, ids['fixed_v'], triangles, ids['t'], no_skip_t)])
-    ee = _pairs(x, dx, pad, edges, ids['e'], edges, every_e, moving_e)
-    return np.ascontiguousarray(pt), np.ascontiguousarray(ee)
+        _pairs(x, dx, pad, points, ids['v'], triangles, every_t),
+        _pairs(x, dx, pad, points, ids['fixed_v'], triangles, ids['t'])])
+    ee = _pairs(x, dx, pad, edges, ids['e'], edges, every_e, moving_e, moving_e)
+    # Each list in its canonical order (:func:`pair_keys`); the EE list already is.
+    return _sorted(pt, triangles.shape[0]), np.ascontiguousarray(ee)
+
+
+def pair_keys(pairs, second_count):
+    """int64 sort keys of pairs [k, 2]: first * second_count + second. A candidate list
+    is kept in ascending key order, with an EE pair as (moving edge, fixed edge) or, both
+    moving, (lower row, higher row): the order is then a function of the pair set alone,
+    not of the grid, the skin or x, so the barrier's sums (and with them the solver's
+    round-off and path) do not depend on how or when the broad phase ran."""
+    return pairs[:, 0].astype(np.int64) * second_count + pairs[:, 1]
 
 
 @njit(cache=True)
@@ -429,29 +470,38 @@ def _node_travel(x, before):
     return out
 
 
-# Skin of the candidate lists [m]: they are rebuilt once a step would take a node farther
-# than (skin - d_hat) / 2 from where they were built.
+# Skin of the candidate lists [m]: a node's candidates are rebuilt once a step would take
+# it farther than (skin - d_hat) / 2 from where they were built.
 CANDIDATE_SKIN_M = 1e-3
+# Above this fraction of the free nodes out of reach, the lists are rebuilt whole rather
+# than node by node (the grid over every element costs the same either way).
+PARTIAL_UPDATE_MAX_FRACTION = 0.25
 
 
 class CandidateLists:
-    """Verlet lists of PT and EE candidates for one solve. Built with every element's box
-    swept along the step about to be taken (each node from b to b + d) and grown by the
-    skin; valid for any configuration whose every node lies within (skin - d_hat) / 2 of
-    its own build segment [b, b + d] (a pair closer than d_hat there has box gaps below
-    the skin at the build), so the broad phase runs only when nodes have travelled."""
+    """Verlet lists of PT and EE candidates for one solve, kept node by node. Each node has
+    a build segment [b, b + d] (where it was and the step it was about to take when its
+    candidates were last found); an element's box spans its nodes' segments, grown by
+    skin / 2, and the lists hold every pair whose boxes overlap. They are valid for any
+    configuration whose every node lies within (skin - d_hat) / 2 of its own segment (a
+    pair closer than d_hat there has box gaps below the skin). A node that leaves its
+    reach gets a new segment, and only the pairs of elements holding it are found again:
+    most broad phases of a solve follow a few tip nodes. The lists stay in the canonical
+    order of :func:`pair_keys`, so what they return does not depend on when they were
+    built."""
 
-    def __init__(self, mesh, free_mask, d_hat, skin=CANDIDATE_SKIN_M):
+    def __init__(self, mesh, free_mask, d_hat, skin=None):
         self.mesh, self.free_mask, self.d_hat = mesh, free_mask, d_hat
-        self.skin = max(skin, 2.0 * d_hat)
-        self.build_x = self.build_dx = self.pairs = None
-        self.builds = 0
+        self.skin = max(CANDIDATE_SKIN_M if skin is None else skin, 2.0 * d_hat)
+        self.segment_x = self.segment_dx = self.pairs = None
+        self.builds = self.updates = 0   # whole and node-by-node
         # Lower bounds [m] of the pairs' distances at bound_x (None: not since the build).
         self.bound_x = self.bound_pt = self.bound_ee = None
-
-    def _covers(self, y):
-        reach = 0.5 * (self.skin - self.d_hat)
-        return _segment_distance_max(y, self.build_x, self.build_dx) <= reach
+        vertices, edges, triangles = mesh
+        self._moving_e = free_mask[edges].any(axis=1)
+        self._every_t = np.arange(triangles.shape[0], dtype=np.int64)
+        self._every_e = np.arange(edges.shape[0], dtype=np.int64)
+        self._free_count = int(np.count_nonzero(free_mask))
 
     def near(self, x):
         """Candidates of every pair closer than d_hat at x."""
@@ -459,12 +509,60 @@ class CandidateLists:
 
     def along(self, x, dx):
         """Candidates of every pair that comes within d_hat on x -> x + dx."""
-        if self.pairs is None or not (self._covers(x) and self._covers(x + dx)):
-            self.build_x, self.build_dx = x.copy(), dx.copy()
-            self.pairs = candidate_pairs(x, dx, self.mesh, self.free_mask, self.skin)
-            self.builds += 1
-            self.bound_x = None
+        if self.pairs is None:
+            self._build(x, dx)
+            return self.pairs
+        reach = 0.5 * (self.skin - self.d_hat)
+        moved = _outside_segments(x, dx, self.segment_x, self.segment_dx, reach)
+        count = int(np.count_nonzero(moved))
+        if count > PARTIAL_UPDATE_MAX_FRACTION * self._free_count:
+            self._build(x, dx)
+        elif count:
+            self._update(x, dx, moved)
         return self.pairs
+
+    def _build(self, x, dx):
+        self.segment_x, self.segment_dx = x.copy(), dx.copy()
+        self.pairs = candidate_pairs(x, dx, self.mesh, self.free_mask, self.skin)
+        self.builds += 1
+        self.bound_x = None
+
+    def _update(self, x, dx, moved):
+        """New segments for the ``moved`` nodes, and the pairs of every element holding
+        one found again; the other pairs and their distance bounds are kept."""
+        self.segment_x[moved] = x[moved]
+        self.segment_dx[moved] = dx[moved]
+        vertices, edges, triangles = self.mesh
+        touched_v = moved[vertices]
+        touched_t = moved[triangles].any(axis=1)
+        touched_e = moved[edges].any(axis=1)
+        seg_x, seg_dx, pad = self.segment_x, self.segment_dx, 0.5 * self.skin
+        # A touched vertex against every triangle, the others against touched triangles
+        # (which hold a moving node, so fixed vertices count): each pair once.
+        # The grid holds the few touched elements and every other one looks in it.
+        points = vertices.reshape(-1, 1)
+        new_pt = np.concatenate([
+            _pairs(seg_x, seg_dx, pad, triangles, self._every_t, points,
+                   np.flatnonzero(touched_v))[:, ::-1],
+            _pairs(seg_x, seg_dx, pad, points, np.flatnonzero(~touched_v), triangles,
+                   np.flatnonzero(touched_t))])
+        # Every edge against the touched ones, two touched ones once; then the canonical
+        # orientation (moving first; both moving: lower row first).
+        new_ee = _pairs(seg_x, seg_dx, pad, edges, self._every_e, edges,
+                        np.flatnonzero(touched_e), touched_e, touched_e)
+        swap = ~self._moving_e[new_ee[:, 0]] | (new_ee[:, 1] < new_ee[:, 0])
+        new_ee[swap] = new_ee[swap][:, ::-1]
+        pt, ee = self.pairs
+        carry = self.bound_x is not None
+        empty = np.zeros(0)
+        pt, bound_pt = _merge_lists(pt, touched_v, touched_t, _sorted(new_pt, triangles.shape[0]),
+                                    triangles.shape[0], self.bound_pt if carry else empty)
+        ee, bound_ee = _merge_lists(ee, touched_e, touched_e, _sorted(new_ee, edges.shape[0]),
+                                    edges.shape[0], self.bound_ee if carry else empty)
+        self.pairs = pt, ee
+        if carry:
+            self.bound_pt, self.bound_ee = bound_pt, bound_ee
+        self.updates += 1
 
     def reachable(self, x, dx):
         """:func:`reachable_pairs` of the candidates :meth:`along` x -> x + dx: the same
@@ -481,19 +579,65 @@ class CandidateLists:
                                 self.bound_pt, self.bound_ee)
 
 
+def _sorted(pairs, second_count):
+    """``pairs`` in the ascending order of their :func:`pair_keys`."""
+    return np.ascontiguousarray(pairs[np.argsort(pair_keys(pairs, second_count), kind='stable')])
+
+
 @njit(cache=True)
-def _segment_distance_max(y, b, d):
-    """Largest distance [m] of a node of y from its own segment [b, b + d]."""
-    worst = 0.0
-    for i in range(y.shape[0]):
-        dd = d[i, 0] * d[i, 0] + d[i, 1] * d[i, 1] + d[i, 2] * d[i, 2]
-        rx, ry, rz = y[i, 0] - b[i, 0], y[i, 1] - b[i, 1], y[i, 2] - b[i, 2]
-        t = 0.0
-        if dd > 0.0:
-            t = min(max((rx * d[i, 0] + ry * d[i, 1] + rz * d[i, 2]) / dd, 0.0), 1.0)
-        ex, ey, ez = rx - t * d[i, 0], ry - t * d[i, 1], rz - t * d[i, 2]
-        worst = max(worst, math.sqrt(ex * ex + ey * ey + ez * ez))
-    return worst
+def _merge_lists(old, touched_first, touched_second, new, second_count, old_bound):
+    """The pairs of ``old`` [k, 2] (in key order) whose elements are both untouched,
+    merged in key order with the sorted ``new`` ones (which all hold a touched element,
+    so none is in both); each kept pair with its ``old_bound`` (if given), a new one with
+    -inf."""
+    keep = np.empty(old.shape[0], np.bool_)
+    kept = 0
+    for q in range(old.shape[0]):
+        keep[q] = not (touched_first[old[q, 0]] or touched_second[old[q, 1]])
+        kept += keep[q]
+    merged = np.empty((kept + new.shape[0], 2), np.int32)
+    carry = old_bound.shape[0] == old.shape[0]
+    bound = np.full(merged.shape[0] if carry else 0, -np.inf)
+    q = j = out = 0
+    while out < merged.shape[0]:
+        while q < old.shape[0] and not keep[q]:
+            q += 1
+        take_old = q < old.shape[0] and (
+            j == new.shape[0] or (np.int64(old[q, 0]) * second_count + old[q, 1]
+                                  < np.int64(new[j, 0]) * second_count + new[j, 1]))
+        if take_old:
+            merged[out, 0], merged[out, 1] = old[q, 0], old[q, 1]
+            if carry:
+                bound[out] = old_bound[q]
+            q += 1
+        else:
+            merged[out, 0], merged[out, 1] = new[j, 0], new[j, 1]
+            j += 1
+        out += 1
+    return merged, bound
+
+
+@njit(cache=True)
+def _outside_segments(x, dx, segment_x, segment_dx, reach):
+    """Nodes [node_count] bool whose x or x + dx lies farther than ``reach`` [m] from its
+    own segment [b, b + d]."""
+    out = np.zeros(x.shape[0], np.bool_)
+    for i in range(x.shape[0]):
+        for end in range(2):
+            dd = segment_dx[i, 0] ** 2 + segment_dx[i, 1] ** 2 + segment_dx[i, 2] ** 2
+            r0 = x[i, 0] + end * dx[i, 0] - segment_x[i, 0]
+            r1 = x[i, 1] + end * dx[i, 1] - segment_x[i, 1]
+            r2 = x[i, 2] + end * dx[i, 2] - segment_x[i, 2]
+            t = 0.0
+            if dd > 0.0:
+                t = min(max((r0 * segment_dx[i, 0] + r1 * segment_dx[i, 1]
+                             + r2 * segment_dx[i, 2]) / dd, 0.0), 1.0)
+            e0 = r0 - t * segment_dx[i, 0]
+            e1 = r1 - t * segment_dx[i, 1]
+            e2 = r2 - t * segment_dx[i, 2]
+            if math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) > reach:
+                out[i] = True
+    return out
 
 
 def reachable_pairs(x, dx, pt, ee, mesh, d_hat):

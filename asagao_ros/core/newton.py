@@ -18,7 +18,8 @@ over the free nodes' positions. This module finds it by Newton's method:
   SVD of its edges) and the shift grows again up to ``MU_SOFT_MAX``;
   failing that, the springs are projected too (a compressed spring's transverse
   curvature k (1 - L0/l) < 0 clamped to 0) and the shift grows 10x until the factor
-  exists. mu also grows where the line search had to cut a step (a soft bending mode
+  exists (a refused factor's bad pivot proves some of those shifts too small; they are
+  skipped, not tried: ``INDEFINITE_MARGIN``). mu also grows where the line search had to cut a step (a soft bending mode
   thrown up an energy wall). Projecting every spring from the start (the usual recipe)
   was measured here to drop the curvature that makes Newton quadratic: 0.8 convergence
   rate per iteration on the curling pillar against a few iterations to 1e-10 N
@@ -74,6 +75,11 @@ MU_CEILING = 1e6
 # parameters' minimums (cell barrier 1 Pa at 0.1 %): a tet squeezed to 1.7e-16 of its
 # bloom volume gave blocks of 2.8e22 N/m, still indefinite at 1e6 N/m after projection.
 HESSIAN_ROUNDOFF = 1e-10
+# A shift is skipped as surely too small if it lies below the failed one plus this
+# fraction of block_cholesky.indefinite_shift's bound: half of it, far above round-off
+# wherever it skips a 10x rung (the bound is then above MU_FLOOR), so every skipped
+# factorization would have failed.
+INDEFINITE_MARGIN = 0.5
 # The largest shift [N/m] tried on the exact Hessian before the barrier blocks are
 # projected, and on that before the springs are: a third of the membrane springs' 3 N/m, so the soft modes keep their
 # curvature. Measured on the flower's first long step: 59 iterations, against 166 when
@@ -612,6 +618,7 @@ class _Energy:
         shift = mu
         while True:
             factorizations += 1
+            surely_indefinite = -1.0   # a shift up to which this matrix is proven indefinite
             if band:
                 ab = np.empty((width + 1, n))
                 _assemble(ab, problem.node_rank, self.si, self.sj, spring_blocks,
@@ -644,7 +651,14 @@ class _Energy:
                     p = np.empty(n)
                     p.reshape(-1, 3)[by_block] = solution
                     return p, shift, factorizations
+                surely_indefinite = shift + INDEFINITE_MARGIN * matrix.indefinite_by
             shift = max(MU_FLOOR, 10.0 * shift)
+            # Shifts the failed factorization proves too small are skipped, not tried:
+            # the same shift is found, for fewer factorizations.
+            limit = MU_SOFT_MAX if (rung == 0 and terms.term_count) or (
+                rung == 1 and not self.project) else MU_CEILING
+            while shift <= surely_indefinite and shift <= limit and shift < MU_CEILING:
+                shift = 10.0 * shift
             if rung == 0 and terms.term_count and shift > MU_SOFT_MAX:
                 # Near rest the exact matrix is often indefinite by a few 0.01 N/m
                 # (a compressed spring's buckling mode against the membrane's softest
