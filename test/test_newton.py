@@ -420,7 +420,9 @@ def test_the_contact_filter_keeps_every_pair_that_comes_within_d_hat_along_a_ste
 def test_lists_kept_node_by_node_hold_every_pair_a_whole_build_finds_in_canonical_order():
     """Along a drifting sequence of steps the candidate lists, updated only for the
     nodes that left their reach, hold every pair a whole broad phase of the same step
-    finds (boxes grown by d_hat / 2), each once, in ascending key order."""
+    finds (boxes grown by d_hat / 2), each once, in ascending key order; and the pairs
+    they keep for the barrier and the CCD are exactly those kept from a fresh list of
+    another skin (no bound history): what the solver sees does not depend on the list."""
     rng = np.random.default_rng(11)
     d_hat = 2e-4
     updates = 0
@@ -444,6 +446,10 @@ def test_lists_kept_node_by_node_hold_every_pair_a_whole_build_finds_in_canonica
                                                                     len(mesh[1]))):
                 assert np.all(np.diff(contact.pair_keys(kept, count)) > 0)
                 assert set(map(tuple, whole)) <= set(map(tuple, kept))
+            fresh = contact.candidate_pairs(x, dx, mesh, free, 2e-3)
+            for mine, theirs in zip(lists.reachable(x, dx),
+                                    contact.reachable_pairs(x, dx, *fresh, mesh, d_hat)):
+                assert np.array_equal(mine, theirs)
             x = x + dx
         updates += lists.updates
     assert updates > 10

@@ -411,16 +411,19 @@ BOUND_MARGIN_M = 1e-12
 
 
 @njit(cache=True)
-def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach, travel, span, bound):
-    """Rows of ``pairs`` that can come within ``reach`` [m] somewhere on x -> x + dx
-    (their distance minus the ACCD motion bound is below it). Most candidates of a
-    skinned list are far, and settled before their exact distance by one of two lower
-    bounds of it: ``bound`` [k] m, each pair's bound at an earlier x lowered by the
+def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach, travel, step, bound):
+    """Rows of ``pairs`` that can come within ``reach`` [m] somewhere on x -> x + dx by
+    three conservative tests at once: the distance d at x minus the ACCD motion bound,
+    minus the sides' largest node steps |dx| (``step`` [node_count] m), and the gap of the
+    sides' swept boxes, each below reach. The criterion depends on the pair, x and dx
+    alone, and every valid candidate list holds every pair that meets it (its swept boxes
+    come within reach), so the pairs kept do not depend on the list they are drawn from.
+    Most candidates of a skinned list are far, and settled before their exact distance by
+    a lower bound of it: ``bound`` [k] m, each pair's bound at an earlier x lowered by the
     ``travel`` [node_count] m of its nodes since (no point of a side moves farther than
-    its farthest node), or the box gap. ``span`` [node_count] m is each node's travel
-    plus its step length |dx|: the cheapest test, a bound lowered by the sides' largest
-    spans, settles most pairs before the ACCD bound is formed. ``bound`` is updated in
-    place to a lower bound at this x (-inf: none known)."""
+    its farthest node), or the box gap. The cheapest test, that bound lowered by the
+    sides' largest steps, settles most pairs before the ACCD bound is formed. ``bound``
+    is updated in place to a lower bound at this x (-inf: none known)."""
     keep = np.zeros(pairs.shape[0], np.bool_)
     nodes = np.empty(4, np.int64)
     weights = np.empty(4)
@@ -436,14 +439,12 @@ def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach, travel, sp
             n0, n1, n2, n3 = edges[first, 0], edges[first, 1], edges[second, 0], edges[second, 1]
         if split == 1:
             moved = travel[n0] + max(travel[n1], travel[n2], travel[n3])
-            farthest = span[n0] + max(span[n1], span[n2], span[n3])
+            stepped = step[n0] + max(step[n1], step[n2], step[n3])
         else:
             moved = max(travel[n0], travel[n1]) + max(travel[n2], travel[n3])
-            farthest = max(span[n0], span[n1]) + max(span[n2], span[n3])
+            stepped = max(step[n0], step[n1]) + max(step[n2], step[n3])
         lower = bound[q] - moved
-        # A point of a side is a convex combination of its nodes, so it moves (since the
-        # bound, then along the step) at most as far as the side's largest span.
-        if bound[q] - farthest >= reach + BOUND_MARGIN_M:
+        if lower - stepped >= reach + BOUND_MARGIN_M:
             bound[q] = lower
             continue
         motion = _pair_motion_bound(dx, n0, n1, n2, n3, split)
@@ -456,8 +457,30 @@ def _reachable(x, dx, pairs, kind, vertices, edges, triangles, reach, travel, sp
             continue
         d = pair_stencil(x, kind, first, second, vertices, edges, triangles, nodes, weights)
         bound[q] = d
-        keep[q] = d - motion < reach
+        keep[q] = (d - motion < reach and d - stepped < reach
+                   and _swept_gap(x, dx, n0, n1, n2, n3, split) < reach)
     return keep
+
+
+@njit(cache=True)
+def _swept_gap(x, dx, n0, n1, n2, n3, split):
+    """Largest per-axis gap [m] between the boxes of the pair's two sides (as in
+    :func:`_box_gap`) swept from x to x + dx: a pair that comes within d of contact on
+    the way has this gap below d."""
+    worst = 0.0
+    for a in range(3):
+        lo_a = hi_a = x[n0, a]
+        lo_b = hi_b = x[n3, a]
+        for k in range(4):
+            i = n0 if k == 0 else (n1 if k == 1 else (n2 if k == 2 else n3))
+            for end in range(2):
+                v = x[i, a] + dx[i, a] if end else x[i, a]
+                if k < split:
+                    lo_a, hi_a = min(lo_a, v), max(hi_a, v)
+                else:
+                    lo_b, hi_b = min(lo_b, v), max(hi_b, v)
+        worst = max(worst, lo_b - hi_a, lo_a - hi_b)
+    return worst
 
 
 @njit(cache=True)
@@ -649,10 +672,10 @@ def reachable_pairs(x, dx, pt, ee, mesh, d_hat):
 
 def _reachable_pairs(x, dx, pt, ee, mesh, d_hat, travel, bound_pt, bound_ee):
     vertices, edges, triangles = mesh
-    span = travel + np.sqrt(np.einsum('ij,ij->i', dx, dx))
-    keep_pt = _reachable(x, dx, pt, 0, vertices, edges, triangles, d_hat, travel, span,
+    step = np.sqrt(np.einsum('ij,ij->i', dx, dx))
+    keep_pt = _reachable(x, dx, pt, 0, vertices, edges, triangles, d_hat, travel, step,
                          bound_pt)
-    keep_ee = _reachable(x, dx, ee, 1, vertices, edges, triangles, d_hat, travel, span,
+    keep_ee = _reachable(x, dx, ee, 1, vertices, edges, triangles, d_hat, travel, step,
                          bound_ee)
     return np.ascontiguousarray(pt[keep_pt]), np.ascontiguousarray(ee[keep_ee])
 
