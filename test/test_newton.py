@@ -564,6 +564,13 @@ def test_a_refused_factorization_bounds_the_shift_still_too_small():
             ratios.append(matrix.indefinite_by / exact)
         assert matrix.solve_shifted(-least * 1.01, np.ones((nodes, 3))) is not None
     assert len(ratios) >= 20 and np.median(ratios) > 0.5, ratios
+    # A non-finite entry is refused (at a shift that makes the matrix definite without
+    # it) and proves no shift too small.
+    vals[0] = np.full((3, 3), np.nan)
+    matrix = newton.block_cholesky.BlockMatrix(nodes, np.array(rows), np.array(cols),
+                                               np.array(vals))
+    assert matrix.solve_shifted(-least * 1.01, np.ones((nodes, 3))) is None
+    assert matrix.indefinite_by == 0.0
 
 
 def test_the_fill_reducing_order_is_the_minimum_degree_order_of_a_complete_lu():

@@ -331,6 +331,8 @@ def indefinite_shift(k, pivot, lcolptr, fill, lrows, lvalues):
     v^T D_k v = lambda, so the Rayleigh quotient lambda / |w|^2 bounds the least
     eigenvalue from above: t = -lambda / |w|^2. L's columns before k hold exactly their
     rows up to k at the failure (up to ``fill``), and w needs no more than them."""
+    if not np.all(np.isfinite(pivot)):   # a NaN pivot proves nothing
+        return 0.0
     lam, vec = np.linalg.eigh(0.5 * (pivot + pivot.T))
     if not lam[0] < 0.0:
         return 0.0
