@@ -359,6 +359,17 @@ def test_a_contact_pairs_projection_is_its_blocks_own_eigen_projection(kind):
         assert np.linalg.eigvalsh(blocks[0])[0] >= -1e-9 * np.abs(block).max()
 
 
+def _small_triangle_mesh(rng, n, size_m, triangle_count):
+    """Random nodes in a cube of ``size_m``, triangles of a node and its two nearest (as
+    on a mesh: most pairs are far), 70 % of the nodes free: (x, mesh, free)."""
+    x = rng.random((n, 3)) * size_m
+    near = np.argsort(np.linalg.norm(x[:, None] - x[None], axis=2), axis=1)[:, 1:3]
+    triangles = np.array([[i, *near[i]] for i in rng.choice(n, triangle_count,
+                                                              replace=False)], np.int32)
+    mesh = contact.surface_mesh(triangles)
+    return x, mesh, rng.random(n) < 0.7
+
+
 def test_the_contact_filter_keeps_every_pair_that_comes_within_d_hat_along_a_step():
     """The skinned candidate lists with their remembered distance bounds, over a
     sequence of steps: every pair (sharing no node, one side moving) whose distance falls
@@ -369,14 +380,8 @@ def test_the_contact_filter_keeps_every_pair_that_comes_within_d_hat_along_a_ste
     checked = 0
     for _ in range(6):
         n = 60
-        x = rng.random((n, 3)) * 4e-3
-        # Small triangles (a node and its two nearest), as on a mesh: most pairs are far.
-        near = np.argsort(np.linalg.norm(x[:, None] - x[None], axis=2), axis=1)[:, 1:3]
-        triangles = np.array([[i, *near[i]] for i in rng.choice(n, 40, replace=False)],
-                             np.int32)
-        mesh = contact.surface_mesh(triangles)
+        x, mesh, free = _small_triangle_mesh(rng, n, 4e-3, 40)
         vertices, edges, tris = mesh
-        free = rng.random(n) < 0.7
         lists = contact.CandidateLists(mesh, free, d_hat, skin=1.5e-3)
         pairs = ([(0, a, b) for a in range(len(vertices)) for b in range(len(tris))
                   if vertices[a] not in tris[b] and (free[vertices[a]] or free[tris[b]].any())]
@@ -428,12 +433,7 @@ def test_lists_kept_node_by_node_hold_every_pair_a_whole_build_finds_in_canonica
     updates = 0
     for _ in range(4):
         n = 80
-        x = rng.random((n, 3)) * 5e-3
-        near = np.argsort(np.linalg.norm(x[:, None] - x[None], axis=2), axis=1)[:, 1:3]
-        triangles = np.array([[i, *near[i]] for i in rng.choice(n, 60, replace=False)],
-                             np.int32)
-        mesh = contact.surface_mesh(triangles)
-        free = rng.random(n) < 0.7
+        x, mesh, free = _small_triangle_mesh(rng, n, 5e-3, 60)
         lists = contact.CandidateLists(mesh, free, d_hat, skin=1e-3)
         # A few nodes drift far each step (most broad phases follow a few tip nodes).
         fast = rng.random(n) < 0.15
