@@ -235,9 +235,9 @@ def _grid_pairs(ids_a, lo_a, hi_a, elem_a, skip_a, ids_b, lo_b, hi_b, elem_b, sk
     and a pair is kept only in the cell holding the low corner of the two boxes'
     intersection, so it is found once. A pair whose a element is in ``skip_a`` and whose
     b element is in ``skip_b`` with an id <= a's is left out (it is found the other way
-    round where both sides hold it). Scalars, not small arrays, hold the grid and the a box: measured 7x faster on
-    the flower (15 against 107 ms for its edge-edge candidates), the same pairs in the
-    same order."""
+    round where both sides hold it). Each a's pairs come out in ascending b. Scalars, not
+    small arrays, hold the grid and the a box: measured 7x faster on the flower (15
+    against 107 ms for its edge-edge candidates), the same pairs."""
     na, nb = lo_a.shape[0], lo_b.shape[0]
     if na == 0 or nb == 0:
         return count
@@ -561,8 +561,8 @@ class CandidateLists:
         touched_e = moved[edges].any(axis=1)
         seg_x, seg_dx, pad = self.segment_x, self.segment_dx, 0.5 * self.skin
         # A touched vertex against every triangle, the others against touched triangles
-        # (which hold a moving node, so fixed vertices count): each pair once.
-        # The grid holds the few touched elements and every other one looks in it.
+        # (which hold a moving node, so fixed vertices count): each pair once. The grid
+        # holds the few touched elements and every other one looks in it.
         points = vertices.reshape(-1, 1)
         new_pt = np.concatenate([
             _pairs(seg_x, seg_dx, pad, triangles, self._every_t, points,
@@ -578,10 +578,11 @@ class CandidateLists:
         pt, ee = self.pairs
         carry = self.bound_x is not None
         empty = np.zeros(0)
-        pt, bound_pt = _merge_lists(pt, touched_v, touched_t, _sorted(new_pt, triangles.shape[0]),
-                                    triangles.shape[0], self.bound_pt if carry else empty)
-        ee, bound_ee = _merge_lists(ee, touched_e, touched_e, _sorted(new_ee, edges.shape[0]),
-                                    edges.shape[0], self.bound_ee if carry else empty)
+        t_count, e_count = triangles.shape[0], edges.shape[0]
+        pt, bound_pt = _merge_lists(pt, touched_v, touched_t, _sorted(new_pt, t_count),
+                                    t_count, self.bound_pt if carry else empty)
+        ee, bound_ee = _merge_lists(ee, touched_e, touched_e, _sorted(new_ee, e_count),
+                                    e_count, self.bound_ee if carry else empty)
         self.pairs = pt, ee
         if carry:
             self.bound_pt, self.bound_ee = bound_pt, bound_ee
@@ -604,7 +605,8 @@ class CandidateLists:
 
 def _sorted(pairs, second_count):
     """``pairs`` in the ascending order of their :func:`pair_keys`."""
-    return np.ascontiguousarray(pairs[np.argsort(pair_keys(pairs, second_count), kind='stable')])
+    order = np.argsort(pair_keys(pairs, second_count), kind='stable')
+    return np.ascontiguousarray(pairs[order])
 
 
 @njit(cache=True)
