@@ -653,13 +653,14 @@ class _Energy:
                     return p, shift, factorizations
                 surely_indefinite = shift + INDEFINITE_MARGIN * matrix.indefinite_by
             shift = max(MU_FLOOR, 10.0 * shift)
+            # This rung's shifts end at MU_SOFT_MAX if a next rung follows it.
+            next_rung = (rung == 0 and terms.term_count) or (rung == 1 and not self.project)
             # Shifts the failed factorization proves too small are skipped, not tried:
             # the same shift is found, for fewer factorizations.
-            limit = MU_SOFT_MAX if (rung == 0 and terms.term_count) or (
-                rung == 1 and not self.project) else MU_CEILING
+            limit = MU_SOFT_MAX if next_rung else MU_CEILING
             while shift <= surely_indefinite and shift <= limit and shift < MU_CEILING:
                 shift = 10.0 * shift
-            if rung == 0 and terms.term_count and shift > MU_SOFT_MAX:
+            if next_rung and shift > MU_SOFT_MAX and rung == 0:
                 # Near rest the exact matrix is often indefinite by a few 0.01 N/m
                 # (a compressed spring's buckling mode against the membrane's softest
                 # ones), which a small shift cures while keeping Newton quadratic.
@@ -674,7 +675,7 @@ class _Energy:
                                                  terms.term_count)
                 stale = True
                 shift = mu
-            elif rung == 1 and shift > MU_SOFT_MAX and not self.project:
+            elif next_rung and shift > MU_SOFT_MAX:
                 # Still indefinite: compressed springs (the contracting membranes
                 # buckle). A shift above their 3 N/m would damp every direction alike,
                 # so drop their negative transverse curvature instead.
