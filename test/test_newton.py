@@ -102,6 +102,58 @@ def test_ccd_stops_an_edge_sweeping_through_an_edge():
     assert (x + alpha * dx)[4, 2] > 0.0
 
 
+def test_a_full_step_is_doubled_while_the_energy_falls_but_never_through_a_face():
+    """:func:`newton._expanded_step`: a small free triangle 0.3 mm above a fixed one,
+    pulled down by gravity, after a full step of 0.1 mm. Doubling lowers E until CCD
+    stops it short of the face; without CCD the same doubling (E keeps falling once past
+    the face, where the barrier is 0) would end 1.3 mm below it."""
+    x = np.array([[-1e-3, -1e-3, 0.0], [2e-3, -1e-3, 0.0], [-1e-3, 2e-3, 0.0],
+                  [2e-4, 2e-4, 3e-4], [4e-4, 2e-4, 3e-4], [2e-4, 4e-4, 3e-4]])
+    triangles = np.array([[0, 1, 2], [3, 4, 5]], np.int32)
+    free = np.array([False, False, False, True, True, True])
+    none = np.zeros(0, np.int64)
+    problem = newton.build_problem(free_mask=free, spring_i=none, spring_j=none,
+                                   triangles=triangles, cells=np.zeros((0, 8), np.int64),
+                                   cell_tets=audit.CELL_TETS, reference_positions=x)
+    gravity = np.zeros_like(x)
+    gravity[3:, 2] = -1e-3   # [N]
+    energy = newton._Energy(problem, none, none, np.zeros(0), np.zeros(0), gravity,
+                            d_hat=D_HAT, kappa=100.0, volume_activation=0.0,
+                            volume_stiffness=0.0, floor_z=-1.0, project=False)
+    lists = contact.CandidateLists(problem.mesh, free, D_HAT)
+    dx = np.zeros_like(x)
+    dx[3:, 2] = -1e-4
+    full = x + dx
+    pt, ee = lists.near(full)
+    e_full = energy.value(full, pt, ee)
+    slope = float(np.sum(-gravity * dx))
+    alpha, moved, e_moved, pt, ee = newton._expanded_step(energy, lists, x, dx, 1e-4,
+                                                          2e-3, e_full, slope)
+    assert alpha == 2.0 and e_moved < e_full
+    np.testing.assert_array_equal(moved, x + 2.0 * dx)
+    assert moved[3:, 2].min() > 0.0
+    assert energy.value(moved, *lists.near(moved)) == pytest.approx(e_moved, rel=1e-12)
+    # The same search with no contact to respect runs the triangle through the face.
+    alpha, moved, _, _, _ = newton._expanded_step(energy, None, x, dx, 1e-4, 2e-3, e_full,
+                                                  slope)
+    assert alpha == 16.0 and moved[3:, 2].max() < -1e-3
+
+
+def test_the_flowers_first_long_step_doubles_steps_and_its_energy_still_falls_every_time():
+    """The flower's first long step (the petal first rolls onto itself) takes some
+    doubled steps, each after a refused factorization, and E falls at every iteration;
+    the rest state it reaches is settled, uncrossed and has no inverted cell."""
+    sim = Simulation(SimConfig(scene='flower'))
+    sim.plant_time_h += sim.config.long_step_h
+    sim.update_rest_lengths()
+    report = sim.solve_rest_newton(record_energy=True)
+    e = np.array(sim.last_energies_j)
+    assert report.settled and report.expansions > 0
+    assert e.shape[0] == report.short_steps + 1
+    assert np.all(np.diff(e) <= newton.ENERGY_ROUNDOFF * np.abs(e[:-1])), np.diff(e).max()
+    assert sim.self_intersections() == 0 and sim.inverted_cells() == 0
+
+
 @pytest.fixture(scope='module')
 def pillar_fades():
     """One pillar faded for 5 h at gamma_i 0.3 / 0.5 / 0.7 with the defaults (newton),
@@ -201,8 +253,8 @@ def _tightened_move_m(sim):
 def flower_fades():
     """The whole flower faded for 5 h at gamma_i 0.3 / 0.7 / 0.95 with the defaults
     (gamma_o 0.05, newton to 1e-7 N), audited at every long step, each long step's rest
-    state also solved on to 1e-8 N: about 4 s, 17 s and 2 min here (50, 407 and 1,380
-    Newton iterations)."""
+    state also solved on to 1e-8 N: about 1, 15 and 20 s of solving on this machine's AMD
+    EPYC (141, 755 and 884 Newton iterations)."""
     out = {}
     for gamma in (0.3, 0.7, 0.95):
         sim = Simulation(SimConfig(scene='flower', gamma_inner=gamma))

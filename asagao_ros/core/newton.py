@@ -39,7 +39,14 @@ over the free nodes' positions. This module finds it by Newton's method:
   crosses), then halved until the energy decreases (Armijo); a tet whose volume would
   change sign has infinite energy, so no iterate inverts a cell either. Where a full
   step changes E by round-off only (``ENERGY_ROUNDOFF``), it is taken if it lowers the
-  largest net force.
+  largest net force. Where the full step was accepted on a matrix that had to be made
+  definite (a refused factorization: shifted or projected), the model is known to be too
+  stiff along the step, so the step is doubled while E keeps falling (Armijo) and CCD
+  allows, up to the move cap (:func:`_expanded_step`), while the largest net force is
+  above ``EXPAND_ABOVE_N``. Measured over ten whole-flower fades (gamma_i 0.5 to 0.95):
+  7,140 Newton iterations against 9,178 without, 1.24x in all, where the flower snaps
+  through (a shifted matrix's step grew ~1.1x an iteration for 30 in a row) or rolls on
+  a projected one.
 - Stop: once the largest net force on a free node is below ``residual_tolerance_n``;
   or, stalled (at round-off), after ``STALL_STEPS`` accepted steps in a row that did not
   lower the energy at all; or at the iteration cap.
@@ -85,6 +92,14 @@ INDEFINITE_MARGIN = 0.5
 # curvature. Measured on the flower's first long step: 59 iterations, against 166 when
 # an indefinite exact matrix went straight to projection (linear convergence there).
 MU_SOFT_MAX = 1.0
+# A full step on a refused factor is doubled (:func:`_expanded_step`) only while the
+# largest net force is above this [N]: far from rest (where the flower snaps through or
+# rolls onto itself, 1e-4 to 1e-1 N). Near rest a doubled step walks along flat modes
+# that the undoubled solve stops short on: without this bound, gamma_i 0.3's 3.5 h rest
+# state moved 0.13 mm when solved on from 1e-7 to 1e-8 N (0.0007 mm with it). Fixed in
+# newtons, not a multiple of the tolerance, so that solves to different tolerances take
+# the same steps until they are this close to rest.
+EXPAND_ABOVE_N = 1e-4
 # One BLAS thread for every solve (see :func:`_one_blas_thread`); made on first use.
 _THREADPOOLS = None
 # A system this small (DOFs) widens its band to hold every contact; a larger one with
@@ -176,6 +191,7 @@ class NewtonReport:
     factorizations: int
     ccd_cuts: int
     wall_s: float
+    expansions: int = 0           # full steps doubled on (see _expanded_step)
     last_move_m: float = 0.0
     stalled: bool = False
     contact_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
@@ -562,6 +578,20 @@ class _Energy:
             e += ev
         return e
 
+    def value_but_pairs(self, x):
+        """E(x) [J] without the contact pairs' barrier (which is >= 0): a lower bound of
+        :meth:`value` that needs no candidate lists."""
+        grad0, diag0, nodes0, blocks0 = self._none
+        e = spring_energy(x, self.si, self.sj, self.sk, self.rest) + self._gravity_energy(x)
+        if self.kappa > 0:
+            e += _floor_terms(x, self.free_nodes, self.floor_z, self.d_hat, self.kappa,
+                              grad0, diag0, False)
+        if self.guard_volumes:
+            ev, _, _ = _tet_terms(x, self.p.tets, self.p.tet_volume0, self.activation,
+                                  self.stiffness, grad0, nodes0, blocks0, 0, False)
+            e += ev
+        return e
+
     def terms(self, x, pt, ee):
         """Energy [J], gradient [N] and Hessian terms at x."""
         mesh = self.p.mesh
@@ -714,6 +744,45 @@ class _Energy:
         return self._matrix[2]
 
 
+def _expanded_step(energy, lists, x, dx, step_m, max_move_m, full_energy, slope):
+    """A longer step than the accepted full one, x -> x + alpha dx with alpha = 2, 4, ...
+    while E [J] keeps falling by Armijo's rule (``slope`` = grad . dx [J]), no node moves
+    farther than ``max_move_m`` [m] (the full step moves one ``step_m``) and no pair comes
+    into contact on the way (CCD over the pairs ``lists`` finds along each trial step;
+    ``lists`` None: no contact). Returns (alpha, x_new, E_new, pt, ee), or None if doubling
+    does not lower E. Only asked where the factor was refused at first (the model was made
+    stiffer than E to be definite), so the full step tends to fall short. Each trial asks
+    for its own pairs: most end at the first, and a longer query would move nodes out of
+    their candidate segments (a list update) for nothing."""
+    mesh = energy.p.mesh
+    best = None
+    alpha, e_best = 1.0, full_energy
+    trial = 2.0
+    while trial * step_m <= max_move_m:
+        move = trial * dx
+        xt = x + move
+        wanted = e_best + ARMIJO_C * (trial - alpha) * slope
+        # Most trials fail on E without the pairs already: no list query for those.
+        et = energy.value_but_pairs(xt)
+        if not et <= wanted:
+            break
+        if lists is not None:
+            pt, ee = lists.reachable(x, move)
+            if contact.ccd_step(x, move, pt, ee, mesh[0], mesh[1], mesh[2],
+                                contact.CCD_MIN_FRACTION, contact.CCD_MAX_ITERATIONS) < 1.0:
+                break
+            et += contact.barrier_energy(xt, pt, ee, mesh[0], mesh[1], mesh[2],
+                                         energy.d_hat, energy.kappa)
+        else:
+            pt = ee = np.empty((0, 2), np.int32)
+        if not et <= wanted:
+            break
+        best = trial, xt, et, pt, ee
+        alpha, e_best = trial, et
+        trial *= 2.0
+    return best
+
+
 def _shift_ceiling(terms):
     """The largest shift [N/m] tried: MU_CEILING, or HESSIAN_ROUNDOFF of the largest
     contact or cell block entry of ``terms`` if higher (only asked once the shift has
@@ -841,7 +910,7 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
     g_trial = np.empty_like(g)
     dx = np.empty_like(x)
     residual = _gather(terms.grad, rank, g)
-    iterations = factorizations = cuts = 0
+    iterations = factorizations = cuts = expansions = 0
     last_move = 0.0
     stalled = False
     flat = 0   # accepted steps in a row that left E unchanged
@@ -883,6 +952,12 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
         else:
             stalled = True
             break
+        if factored > 1 and alpha == 1.0 and verified is None and residual > EXPAND_ABOVE_N:
+            expanded = _expanded_step(energy, lists if barrier_stiffness > 0 else None, x,
+                                      dx, min(longest, max_move_m), max_move_m, et, slope)
+            if expanded is not None:
+                alpha, xt, et, pt, ee = expanded
+                expansions += 1
         x[:] = xt
         last_move = alpha * longest if longest <= max_move_m else alpha * max_move_m
         iterations += 1
@@ -907,6 +982,7 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
         iterations=iterations, converged=residual <= residual_tolerance_n,
         residual_n=float(residual), energy_j=float(terms.energy), contacts=terms.contacts,
         closest_m=float(terms.closest), smallest_volume_ratio=float(terms.smallest_ratio),
-        factorizations=factorizations, ccd_cuts=cuts, wall_s=time.perf_counter() - start,
+        factorizations=factorizations, ccd_cuts=cuts, expansions=expansions,
+        wall_s=time.perf_counter() - start,
         last_move_m=last_move, stalled=stalled, mu=mu, lists=lists,
         contact_nodes=np.unique(terms.term_nodes[:terms.contacts]), energies_j=energies)

@@ -49,6 +49,7 @@ class LongStepReport:
     rebuilds: int = 0
     residual_n: float = math.nan  # [N] largest net force at the end (newton, quasi-static)
     stalled: bool = False         # the solver could lower the energy no further (round-off)
+    expansions: int = 0           # newton: full steps it doubled on (newton._expanded_step)
 
 
 # ----- solver functions: (model, state) -----------------------------------------------------
@@ -122,7 +123,7 @@ def newton_solve(model, state, *, max_iterations=None, residual_tolerance_n=None
         hit_cap=not report.converged and report.iterations >= cap,
         contacts=report.contacts, crossings=0, base_contacts=0,
         last_move_m=report.last_move_m, wall_s=report.wall_s,
-        residual_n=report.residual_n, stalled=report.stalled)
+        residual_n=report.residual_n, stalled=report.stalled, expansions=report.expansions)
 
 
 def quasistatic_solve(model, state, *, max_iterations=None):
