@@ -563,27 +563,15 @@ class _Energy:
         return -float(np.sum(self.gravity[self.free_nodes] * x[self.free_nodes]))
 
     def value(self, x, pt, ee):
-        """E(x) [J]; +inf where a pair touches or a tet has inverted."""
+        """E(x) [J]; +inf where a pair touches or a tet has inverted. ``pt`` None: without
+        the contact pairs' barrier (>= 0), a lower bound that needs no candidate lists."""
         mesh = self.p.mesh
         grad0, diag0, nodes0, blocks0 = self._none
         e = spring_energy(x, self.si, self.sj, self.sk, self.rest) + self._gravity_energy(x)
         if self.kappa > 0:
-            e += contact.barrier_energy(x, pt, ee, mesh[0], mesh[1], mesh[2], self.d_hat,
-                                        self.kappa)
-            e += _floor_terms(x, self.free_nodes, self.floor_z, self.d_hat, self.kappa,
-                              grad0, diag0, False)
-        if self.guard_volumes:
-            ev, _, _ = _tet_terms(x, self.p.tets, self.p.tet_volume0, self.activation,
-                                  self.stiffness, grad0, nodes0, blocks0, 0, False)
-            e += ev
-        return e
-
-    def value_but_pairs(self, x):
-        """E(x) [J] without the contact pairs' barrier (which is >= 0): a lower bound of
-        :meth:`value` that needs no candidate lists."""
-        grad0, diag0, nodes0, blocks0 = self._none
-        e = spring_energy(x, self.si, self.sj, self.sk, self.rest) + self._gravity_energy(x)
-        if self.kappa > 0:
+            if pt is not None:
+                e += contact.barrier_energy(x, pt, ee, mesh[0], mesh[1], mesh[2],
+                                            self.d_hat, self.kappa)
             e += _floor_terms(x, self.free_nodes, self.floor_z, self.d_hat, self.kappa,
                               grad0, diag0, False)
         if self.guard_volumes:
@@ -763,7 +751,7 @@ def _expanded_step(energy, lists, x, dx, step_m, max_move_m, full_energy, slope)
         xt = x + move
         wanted = e_best + ARMIJO_C * (trial - alpha) * slope
         # Most trials fail on E without the pairs already: no list query for those.
-        et = energy.value_but_pairs(xt)
+        et = energy.value(xt, None, None)
         if not et <= wanted:
             break
         if lists is not None:
