@@ -3,7 +3,7 @@
 # then the fade to 5 h, every long step solved to rest (newton) with the same contact and
 # cell barriers. Measured (bench/day.py, msg_docs/measurements.md#the-day, 2026-12-17): 526
 # Newton iterations (the opening 92), 1.54x the fade's time; on today's core (an AMD EPYC)
-# 1,064 iterations in 25.5 s, 4.3x the fade's 5.9 s (its fade takes a dearer path); every long step
+# 967 iterations in 19.8 s, 1.40x the fade's 14.2 s (755 iterations); every long step
 # converged, 0 exact self-intersections and 0 inverted cells at every one.
 # Every key is a parameter of asagao_sim (msg_docs/asagao_sim.md); floats keep a decimal point.
 /**:
