@@ -92,7 +92,8 @@ day-pictures: venv
 
 # The fading atlas (msg_docs/atlas.md, img/atlas-*.png): the 6 x 4 gamma_i x gamma_o grid
 # of the pillar and the flower at the rest state, one Dask worker per core, cached by
-# content (about 35 min on 2 cores the first time; a rerun computes only what changed).
+# content (151 s on 2 cores of the AMD EPYC the first time, 2026-12-17; a rerun computes only
+# what changed).
 atlas: venv
 	nice -n 10 $(PY) -m asagao_ros.atlas --scene both --grid 6x4
 
