@@ -7,7 +7,9 @@ Prints, per long step: short steps, wall time, penetrations (nodes inside the pe
 material of a part they are not attached to; must be 0), self-intersections (pairs of a
 surface edge and a surface triangle sharing no node where the edge passes through the
 triangle; must be 0), inverted cells (cells with a tetrahedron turned inside out against
-the bloom; must be 0), tip radius and height, tip curl and the flower's overall radius.
+the bloom; must be 0), tip radius and height, tip curl (the pillars' mean), the spread of
+the pillars' curls (``curl_range``: the five-fold symmetric flower does not stay symmetric,
+see msg_docs/measurements.md) and the flower's overall radius.
 The two new counts come from the independent audit (:mod:`asagao_ros.core.audit`), not
 from the solver. The first entry is the bloomed state. ``--json`` prints only the JSON
 document. The ratio to the paper's processing time (Table 5: 7 h 20 min for the whole
@@ -43,7 +45,8 @@ def run(scene, *, gamma_inner=None, gamma_outer=None, end_hours=None, overrides=
     signs = cell_tet_signs(sim.bloom_positions, sim.topology.cells)
 
     def audit():
-        return dict(penetrations=sim.penetrations(),
+        return dict(pillar_curls_deg=[float(c) for c in sim.pillar_curls_deg()],
+                    penetrations=sim.penetrations(),
                     self_intersections=self_intersections(sim.positions,
                                                           sim.topology.triangles)[0],
                     inverted_cells=inverted_cells(sim.positions, sim.topology.cells, signs))
@@ -95,12 +98,14 @@ def main(argv=None):
     print(f"scene {result['scene']}: {result['nodes']} nodes, {result['springs']} springs, "
           f"{result['triangles']} triangles")
     print(f"{'hours':>6} {'short':>7} {'wall_s':>8} {'pen':>4} {'self_x':>6} {'inv':>4} "
-          f"{'tip_r_mm':>9} {'tip_z_mm':>9} {'curl_deg':>9} {'R_mm':>7}")
+          f"{'tip_r_mm':>9} {'tip_z_mm':>9} {'curl_deg':>9} {'curl_range':>13} {'R_mm':>7}")
     for s in result['long_steps']:
         print(f"{s['hours']:6.2f} {s['short_steps']:7d} {s['wall_s']:8.3f} {s['penetrations']:4d} "
               f"{s['self_intersections']:6d} {s['inverted_cells']:4d} "
               f"{s['tip_radius_m'] * 1e3:9.2f} {s['tip_height_m'] * 1e3:9.2f} "
-              f"{s['tip_curl_deg']:9.1f} {s['flower_radius_m'] * 1e3:7.2f}")
+              f"{s['tip_curl_deg']:9.1f} "
+              f"{min(s['pillar_curls_deg']) + 0.0:6.1f}..{max(s['pillar_curls_deg']) + 0.0:<6.1f} "
+              f"{s['flower_radius_m'] * 1e3:7.2f}")
     ratio = result['paper_ratio']  # None when no long step ran (--end-hours 0)
     print(f"total wall {result['total_wall_s']:.3f} s; paper {PAPER_WALL_S[args.scene]:.0f} s; "
           f"ratio {'-' if ratio is None else format(ratio, '.0f')}")

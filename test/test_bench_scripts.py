@@ -73,3 +73,28 @@ def test_tradeoff_quick_never_writes_msg_docs_unless_asked(monkeypatch, tmp_path
     tradeoff.main(argv + ['--write'])
     assert (tmp_path / 'msg_docs' / 'tradeoff.md').exists()
     assert (tmp_path / 'msg_docs' / 'img' / 'tradeoff.png').exists()
+
+
+def test_fade_reports_each_pillars_curl_beside_the_audit_counts(ros_env):
+    """bench/fade.py --json on the flower's first long step: every entry carries the five
+    pillars' curls (their mean is the tip curl; all 0 at the bloom), and the audit's
+    counts of crossings and inverted cells are 0; the table prints the curls' range."""
+    import json
+    args = [sys.executable, os.path.join('bench', 'fade.py'), '--scene', 'flower',
+            '--end-hours', '0.5']
+    result = subprocess.run(args + ['--json'], cwd=REPO, env=ros_env, capture_output=True,
+                            text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    steps = json.loads(result.stdout)['long_steps']
+    assert [s['hours'] for s in steps] == [0.0, 0.5]
+    for s in steps:
+        assert len(s['pillar_curls_deg']) == 5
+        assert abs(sum(s['pillar_curls_deg']) / 5 - s['tip_curl_deg']) < 1e-9
+        assert s['self_intersections'] == 0 and s['inverted_cells'] == 0
+    assert all(abs(c) < 1e-9 for c in steps[0]['pillar_curls_deg'])
+    assert min(steps[1]['pillar_curls_deg']) > 90.0     # every petal has curled inward
+    table = subprocess.run(args, cwd=REPO, env=ros_env, capture_output=True, text=True,
+                           timeout=600)
+    assert table.returncode == 0, table.stderr
+    low, high = min(steps[1]['pillar_curls_deg']), max(steps[1]['pillar_curls_deg'])
+    assert f'{low:.1f}..{high:.1f}' in table.stdout
