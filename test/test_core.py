@@ -327,3 +327,22 @@ def test_grid_broad_phase_stays_small_when_a_node_is_flung_far_away():
     window = set(zip(*build_candidate_pairs(*args, True)))
     assert grid == window
     assert grid and all(node != far for node, _ in grid)
+
+
+def test_the_bloom_is_five_fold_symmetric_to_round_off():
+    """The flower's bloom (its state at t = 0) turned by 72 deg about the flower axis lands
+    every node on another node to round-off, and that map takes each pillar tip to the next
+    pillar's: a symmetric start, whose symmetry the fade then breaks (msg_docs/measurements.md,
+    "Why the path is a lottery")."""
+    from scipy.spatial import cKDTree
+    model = build_model(SimConfig(scene='flower'))
+    x = model.bloom_positions
+    angle = 2.0 * math.pi / 5
+    turn = np.array([[math.cos(angle), -math.sin(angle), 0.0],
+                     [math.sin(angle), math.cos(angle), 0.0], [0.0, 0.0, 1.0]])
+    distance, image = cKDTree(x).query(x @ turn.T)
+    assert distance.max() < 1e-12
+    assert np.array_equal(np.sort(image), np.arange(x.shape[0]))      # a permutation
+    tips = model.pillar_tip_nodes
+    assert set(image[tips].tolist()) == set(tips.tolist())
+    assert np.all(image[tips] != tips)
