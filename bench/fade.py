@@ -103,7 +103,7 @@ def main(argv=None):
         print(f"{s['hours']:6.2f} {s['short_steps']:7d} {s['wall_s']:8.3f} {s['penetrations']:4d} "
               f"{s['self_intersections']:6d} {s['inverted_cells']:4d} "
               f"{s['tip_radius_m'] * 1e3:9.2f} {s['tip_height_m'] * 1e3:9.2f} "
-              f"{s['tip_curl_deg']:9.1f} "
+              f"{s['tip_curl_deg']:9.1f} "   # + 0.0 below: the bloom's -0.0 prints as 0.0
               f"{min(s['pillar_curls_deg']) + 0.0:6.1f}..{max(s['pillar_curls_deg']) + 0.0:<6.1f} "
               f"{s['flower_radius_m'] * 1e3:7.2f}")
     ratio = result['paper_ratio']  # None when no long step ran (--end-hours 0)

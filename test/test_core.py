@@ -331,7 +331,7 @@ def test_grid_broad_phase_stays_small_when_a_node_is_flung_far_away():
 
 def test_the_bloom_is_five_fold_symmetric_to_round_off():
     """The flower's bloom (its state at t = 0) turned by 72 deg about the flower axis lands
-    every node on another node to round-off, and that map takes each pillar tip to the next
+    every node on another node to round-off, and that map takes each pillar tip to another
     pillar's: a symmetric start, whose symmetry the fade then breaks (msg_docs/measurements.md,
     "Why the path is a lottery")."""
     from scipy.spatial import cKDTree

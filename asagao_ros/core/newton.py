@@ -755,9 +755,8 @@ def _expanded_step(energy, lists, x, dx, step_m, max_move_m, full_energy, slope)
         if not et <= wanted:
             break
         if lists is not None:
-            pt, ee = lists.reachable(x, move)
-            if contact.ccd_step(x, move, pt, ee, mesh[0], mesh[1], mesh[2],
-                                contact.CCD_MIN_FRACTION, contact.CCD_MAX_ITERATIONS) < 1.0:
+            allowed, pt, ee = _ccd_limited(lists, mesh, x, move)
+            if allowed < 1.0:
                 break
             et += contact.barrier_energy(xt, pt, ee, mesh[0], mesh[1], mesh[2],
                                          energy.d_hat, energy.kappa)
@@ -769,6 +768,16 @@ def _expanded_step(energy, lists, x, dx, step_m, max_move_m, full_energy, slope)
         alpha, e_best = trial, et
         trial *= 2.0
     return best
+
+
+def _ccd_limited(lists, mesh, x, dx):
+    """(alpha, pt, ee): the candidate pairs ``lists`` finds along x -> x + dx and the
+    largest fraction alpha in [0, 1] of that step on which none comes into contact
+    (:func:`contact.ccd_step`)."""
+    pt, ee = lists.reachable(x, dx)
+    alpha = contact.ccd_step(x, dx, pt, ee, mesh[0], mesh[1], mesh[2],
+                             contact.CCD_MIN_FRACTION, contact.CCD_MAX_ITERATIONS)
+    return alpha, pt, ee
 
 
 def _shift_ceiling(terms):
@@ -909,14 +918,13 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
         longest = _scatter(p, rank, dx)
         if longest > max_move_m:
             dx *= max_move_m / longest
+        step_m = min(longest, max_move_m)   # how far the full step moves a node
         slope = float(np.sum(terms.grad * dx))
         if not slope < 0.0:  # not a descent direction (round-off at the floor): stop
             stalled = True
             break
         if barrier_stiffness > 0:
-            pt, ee = lists.reachable(x, dx)
-            alpha = contact.ccd_step(x, dx, pt, ee, mesh[0], mesh[1], mesh[2],
-                                     contact.CCD_MIN_FRACTION, contact.CCD_MAX_ITERATIONS)
+            alpha, pt, ee = _ccd_limited(lists, mesh, x, dx)
         else:
             alpha = 1.0
         if alpha < 1.0:
@@ -942,12 +950,12 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
             break
         if factored > 1 and alpha == 1.0 and verified is None and residual > EXPAND_ABOVE_N:
             expanded = _expanded_step(energy, lists if barrier_stiffness > 0 else None, x,
-                                      dx, min(longest, max_move_m), max_move_m, et, slope)
+                                      dx, step_m, max_move_m, et, slope)
             if expanded is not None:
                 alpha, xt, et, pt, ee = expanded
                 expansions += 1
         x[:] = xt
-        last_move = alpha * longest if longest <= max_move_m else alpha * max_move_m
+        last_move = alpha * step_m
         iterations += 1
         flat = flat + 1 if not (et < terms.energy or verified is not None) else 0
         terms = verified if verified is not None else energy.terms(x, pt, ee)
