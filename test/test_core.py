@@ -301,6 +301,75 @@ def test_no_node_crosses_a_face_in_a_full_pillar_fade():
     assert np.all(sim.positions[sim.free_nodes, 2] > 0.0)  # above the receptacle plane
 
 
+def _near_miss_scene(seed, nodes=400, faces=60):
+    """Random triangles (1-3 mm) in a 6 mm cube and nodes within a millimetre of them, on
+    and just off their spans, each stepping up to a millimetre: many pairs near contact,
+    crossing or just missing. Returns (x_start, x, triangles, pair_node, pair_tri): every
+    (node, face) pair, grouped by node; faces have their own corners."""
+    rng = np.random.default_rng(seed)
+    corners = rng.uniform(0.0, 6e-3, (faces, 1, 3)) + rng.uniform(-1.5e-3, 1.5e-3, (faces, 3, 3))
+    x_faces = corners.reshape(-1, 3)
+    triangles = np.arange(3 * faces, dtype=np.int32).reshape(faces, 3)
+    host = rng.integers(0, faces, nodes)
+    weights = rng.dirichlet((1.0, 1.0, 1.0), nodes) * 1.3 - 0.1   # some feet off the face
+    tri = corners[host]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    start = (np.einsum('nk,nkd->nd', weights, tri)
+             + normal * rng.uniform(-1e-3, 1e-3, (nodes, 1)))
+    step_m = rng.normal(size=(nodes, 3))
+    step_m *= (rng.uniform(0.0, 1e-3, nodes) / np.linalg.norm(step_m, axis=1))[:, None]
+    x_start = np.concatenate([x_faces, start])
+    x = np.concatenate([x_faces, start + step_m])
+    node_ids = np.arange(3 * faces, 3 * faces + nodes, dtype=np.int32)
+    pair_node = np.repeat(node_ids, faces).astype(np.int32)
+    pair_tri = np.tile(np.arange(faces, dtype=np.int32), nodes)
+    return x_start, x, triangles, pair_node, pair_tri
+
+
+@pytest.mark.parametrize('seed', range(5))
+def test_the_box_pretests_skip_no_pair_the_exact_node_face_tests_act_on(seed):
+    """contact_forces and resolve_contacts settle most pairs by a box test before their
+    exact one: on random near misses, the resting contacts (plane distance below the
+    thickness, foot on the face) and the crossings (the exact test of every pair) they act
+    on are exactly those of the exact tests alone, and the forces are bit for bit those
+    of the active pairs alone."""
+    from asagao_ros.core import collision
+    x_start, x, triangles, pair_node, pair_tri = _near_miss_scene(seed)
+    thickness, stiffness = 5e-4, 30.0
+    active = []
+    for p, (i, f) in enumerate(zip(pair_node, pair_tri)):
+        a, b, c = triangles[f]
+        foot = collision.plane_foot(x, i, a, b, c)
+        if foot[0] and thickness - abs(foot[1]) > 0.0:
+            ok, u, w = collision.barycentric(*foot[5:])
+            if ok and u >= 0.0 and w >= 0.0 and u + w <= 1.0:
+                active.append(p)
+    active = np.array(active, dtype=np.int64)
+    assert 20 < active.size < 0.5 * pair_node.size
+    force = np.zeros_like(x)
+    count = collision.contact_forces(x, force, pair_node, pair_tri, triangles, thickness,
+                                     stiffness)
+    expected = np.zeros_like(x)
+    collision.contact_forces(x, expected, pair_node[active], pair_tri[active], triangles,
+                             thickness, stiffness)
+    assert count == active.size
+    assert np.array_equal(force, expected)
+    # Crossings: faces' corners do not move (inverse mass 0), so each node's verdict is
+    # its own pairs' exact tests at the start.
+    hit = np.empty(8)
+    crossing = {int(i) for i, f in zip(pair_node, pair_tri)
+                if collision._crossing(x_start, x, i, triangles[f], hit)}
+    assert len(crossing) > 10
+    inv_mass = np.zeros(x.shape[0])
+    inv_mass[pair_node] = 1.0
+    flags = np.zeros(x.shape[0], np.int8)
+    moved = collision.resolve_contacts(x_start, x.copy(), np.zeros_like(x), pair_node,
+                                       pair_tri, triangles, 1e-5, flags, inv_mass)
+    assert moved == len(crossing)
+    assert set(np.flatnonzero(flags)) == crossing
+
+
 def test_no_node_ends_inside_the_petal_in_a_full_flower_fade():
     """Fig. 10's whole flower, 5 h: every long step settles and no node lies inside the
     material of a cell it does not belong to (an independent, static check)."""

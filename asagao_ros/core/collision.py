@@ -82,6 +82,28 @@ def _box_distance2(x, i, box, f):
     return d2
 
 
+# A pair is skipped before its exact test only where a box test proves the exact test
+# fails, by this much to spare [m]: far above the rounding of coordinates (~1e-17 m) and
+# of the tests' tolerances (1e-9 of a face), far below any contact thickness, so a skip
+# changes no bit of the result.
+SKIP_SLACK_M = 1e-7
+
+
+@njit(cache=True, inline='always')
+def _misses_triangle_box(p, q, i, x, tri, slack):
+    """Does the box of p[i] and q[i] (a node's step; p is q for a point) stay farther than
+    ``slack`` [m] from the box of triangle ``tri`` at ``x``, along some axis?"""
+    for d in range(3):
+        a = x[tri[0], d]
+        b = x[tri[1], d]
+        c = x[tri[2], d]
+        if max(p[i, d], q[i, d]) < min(a, min(b, c)) - slack:
+            return True
+        if min(p[i, d], q[i, d]) > max(a, max(b, c)) + slack:
+            return True
+    return False
+
+
 @njit(cache=True)
 def _append(pn, pt, count, i, f):
     if count == pn.shape[0]:
@@ -157,6 +179,8 @@ def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axi
         dims[d] = int(span[d] / cell) + 1
     n_cells = dims[0] * dims[1] * dims[2]
     counts = np.zeros(n_cells + 1, dtype=np.int64)
+    c0 = np.empty(3, dtype=np.int64)
+    c1 = np.empty(3, dtype=np.int64)
     for pass_ in range(2):
         if pass_ == 1:
             for c in range(n_cells):
@@ -164,8 +188,6 @@ def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axi
             fill = counts[:-1].copy()
             entries = np.empty(counts[n_cells], dtype=np.int32)
         for f in range(t_count):
-            c0 = np.empty(3, dtype=np.int64)
-            c1 = np.empty(3, dtype=np.int64)
             for d in range(3):
                 c0[d] = int((box[f, d] - margin - lo[d]) / cell)
                 c1[d] = min(int((box[f, 3 + d] + margin - lo[d]) / cell), dims[d] - 1)
@@ -324,12 +346,18 @@ def resolve_contacts(x_start, x, v, pair_node, pair_tri, triangles, offset, cont
     moved = 0
     p = 0
     n_pairs = pair_node.shape[0]
+    # A crossing point lies on the node's step and on the face (at its end position), so
+    # a step whose box misses the face's box crosses nothing: most pairs end there.
     while p < n_pairs:
         i = pair_node[p]
         found = False
         best_f = -1
         while p < n_pairs and pair_node[p] == i:
-            if _crossing(x_start, x, i, triangles[pair_tri[p]], hit):
+            tri = triangles[pair_tri[p]]
+            if _misses_triangle_box(x_start, x, i, x, tri, SKIP_SLACK_M):
+                p += 1
+                continue
+            if _crossing(x_start, x, i, tri, hit):
                 if not found or hit[0] < best[0]:
                     best[:] = hit
                     best_f = pair_tri[p]
@@ -378,9 +406,14 @@ def contact_forces(x, force, pair_node, pair_tri, triangles, thickness, stiffnes
     moves the node but never the face, so the two would keep pushing at each other.
     """
     active = 0
+    # An active pair's foot point lies on the face, within thickness of the node: a node
+    # farther than that from the face's box along an axis is not in contact (most pairs
+    # end there).
     for p in range(pair_node.shape[0]):
         i = pair_node[p]
         tri = triangles[pair_tri[p]]
+        if _misses_triangle_box(x, x, i, x, tri, thickness + SKIP_SLACK_M):
+            continue
         a, b, c = tri[0], tri[1], tri[2]
         ok, d, nx, ny, nz, e1x, e1y, e1z, e2x, e2y, e2z, fx, fy, fz = plane_foot(x, i, a, b, c)
         if not ok:
