@@ -41,7 +41,9 @@ def main(argv=None):
     parser.add_argument('--steps', type=int, default=200)
     parser.add_argument('--json', action='store_true')
     args = parser.parse_args(argv)
-    sim = Simulation(SimConfig(scene='flower'))
+    # The paper's dynamics: the short step is theirs (the default solver, newton, takes
+    # no short steps and rests its contacts at other gaps).
+    sim = Simulation(SimConfig(scene='flower', solver='dynamics'))
     sim.long_step()
     sim.long_step()
     cfg = sim.config
