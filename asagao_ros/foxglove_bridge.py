@@ -58,7 +58,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.signals import SignalHandlerOptions
 
-from asagao_ros import recording, topics
+from asagao_ros import recording, shutdown, topics
 
 with warnings.catch_warnings():
     # foxglove-websocket 0.1.4 imports websockets' legacy server (deprecated since
@@ -80,6 +80,8 @@ BRIDGE_NODE_NAME = 'asagao_foxglove'
 _ROS_CALL_TIMEOUT_S = 10.0
 # How long a request waits for the service to appear in the graph [s].
 _SERVICE_WAIT_S = 2.0
+# How long the legacy server may take to start listening [s] (about 50 ms here).
+_SERVER_START_TIMEOUT_S = 10.0
 # Longest the executor waits before looking at the stop flag again [s].
 _STOP_CHECK_PERIOD_S = 0.1
 # Flower messages in flight to the legacy server per channel before newer ones are dropped:
@@ -632,7 +634,10 @@ class LegacyServer(FoxgloveServerListener):
         self._thread = threading.Thread(target=self._run, args=(port,), name='legacy-ws',
                                         daemon=True)
         self._thread.start()
-        self._started.wait()
+        if not self._started.wait(_SERVER_START_TIMEOUT_S):
+            # The loop's thread is a daemon: it ends with the process.
+            raise OSError(f'{LEGACY_SUBPROTOCOL} server on {host}:{port}: not listening '
+                          f'after {_SERVER_START_TIMEOUT_S:g} s')
         if self._error is not None:
             self._thread.join()
             raise OSError(f'{LEGACY_SUBPROTOCOL} server on {host}:{port}: {self._error}')
@@ -822,6 +827,7 @@ def main(argv=None):
         signal.signal(signum, lambda signum, frame: stop.set())
     rclpy.init(args=[PROG] + args.ros_args, signal_handler_options=SignalHandlerOptions.NO)
     bridge = None
+    spinner = None
     servers = []
     code = 0
     try:
@@ -848,18 +854,21 @@ def main(argv=None):
                   f'{servers[0].url} in Foxglove', flush=True)
         while not stop.is_set() and spinner.is_alive():
             stop.wait(_STOP_CHECK_PERIOD_S)
-        spinner.join()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         stop.set()
-        for server in servers:
-            server.stop()
-        if bridge is not None:
-            bridge.destroy_node()
-        rclpy.try_shutdown()
+        # The bridge keeps nothing: whatever stalls from here on may be cut short.
+        with shutdown.deadline(PROG, exit_code=code):
+            if spinner is not None:
+                spinner.join()
+            for server in servers:
+                server.stop()
+            if bridge is not None:
+                bridge.destroy_node()
+            rclpy.try_shutdown()
     return code
 
 

@@ -23,7 +23,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from asagao_ros import recording, topics
+from asagao_ros import recording, shutdown, topics
 
 DEFAULT_TOPICS = [topics.resolve(topics.FLOWER), topics.DIAGNOSTICS, topics.PARAMETER_EVENTS]
 
@@ -202,8 +202,11 @@ def main(args=None):
             except OSError as err:
                 print(f'asagao_recorder: error: {err}', file=sys.stderr)
                 code = code or 1
-            node.destroy_node()
-        rclpy.try_shutdown()
+        # The MCAP is closed: the ROS teardown may be cut short.
+        with shutdown.deadline('asagao_recorder', exit_code=code):
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     return code
 
 

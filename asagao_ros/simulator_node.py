@@ -40,7 +40,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker
 
-from asagao_ros import diagnostics, marker_encoding, topics
+from asagao_ros import diagnostics, marker_encoding, shutdown, topics
 from asagao_ros.core import Simulation
 from asagao_ros.core import parameters as table
 from asagao_ros.core.model import check_gammas
@@ -553,7 +553,8 @@ def main(args=None):
         except (ValueError, ParameterException) as err:
             # A bad start-up value (range, type or the core's check): one line, no traceback.
             print(f'asagao_sim: error: {err}', file=sys.stderr)
-            return 2
+            code = 2
+            return code
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, lambda signum, frame: stop.set())
         executor = SingleThreadedExecutor()
@@ -567,9 +568,11 @@ def main(args=None):
         # A second Ctrl-C must not interrupt the clean-up.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        # Every frame is published: the ROS teardown may be cut short.
+        with shutdown.deadline('asagao_sim', exit_code=code):
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     return code
 
 

@@ -45,3 +45,26 @@ def ros_context():
         yield context
     finally:
         rclpy.try_shutdown(context=context)
+
+
+# Runs a node's module as ``python -m`` would, with rclpy's teardown made to hang (as DDS
+# teardown did once in CI); the stack dump then names ``stalled_teardown``.
+_STALLED_TEARDOWN = '''
+import runpy, sys, time
+import rclpy
+def stalled_teardown(*args, **kwargs):
+    time.sleep(600)
+rclpy.try_shutdown = stalled_teardown
+runpy.run_module(sys.argv.pop(1), run_name='__main__', alter_sys=True)
+'''
+
+
+@pytest.fixture
+def stalled_teardown_cmd():
+    """``cmd(module, *args)``: the command line that runs ``module`` with a hanging
+    ``rclpy.try_shutdown``."""
+    import sys
+
+    def cmd(module, *args):
+        return [sys.executable, '-c', _STALLED_TEARDOWN, module, *map(str, args)]
+    return cmd

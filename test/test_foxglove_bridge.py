@@ -416,6 +416,34 @@ def test_a_port_in_use_is_a_clear_error():
     assert 'Traceback' not in result.stderr
 
 
+def test_a_stalled_ros_teardown_ends_within_its_deadline_with_exit_0_and_the_stacks(
+        stalled_teardown_cmd):
+    """After SIGINT the servers close; if rclpy's teardown then hangs (DDS did once in
+    CI), the bridge still ends within shutdown.TEARDOWN_TIMEOUT_S, exit 0, and prints the
+    threads' stacks naming the stalled call."""
+    from asagao_ros.shutdown import TEARDOWN_TIMEOUT_S
+    bridge = Proc(stalled_teardown_cmd('asagao_ros.foxglove_bridge', '--port', 0,
+                                       '--legacy-port', 0), _env())
+    try:
+        port = int(bridge.wait_for(rf'{SDK} on ws://127\.0\.0\.1:(\d+)').group(1))
+        bridge.wait_for('bridging /asagao')
+        asked = time.monotonic()
+        bridge.proc.send_signal(signal.SIGINT)
+        bridge.proc.wait(timeout=TEARDOWN_TIMEOUT_S + EXIT_TIMEOUT_S)
+        took_s = time.monotonic() - asked
+        bridge._reader.join(timeout=5.0)
+    finally:
+        if bridge.proc.poll() is None:
+            bridge.proc.kill()
+            bridge.proc.wait()
+    assert bridge.proc.returncode == 0, bridge.text
+    assert TEARDOWN_TIMEOUT_S - 0.5 < took_s < TEARDOWN_TIMEOUT_S + 5.0, took_s
+    assert 'shutdown did not finish' in bridge.text and 'stalled_teardown' in bridge.text
+    assert 'Traceback' not in bridge.text, bridge.text
+    with pytest.raises(ConnectionRefusedError):    # the server was closed before the stall
+        socket.create_connection(('127.0.0.1', port), timeout=2.0).close()
+
+
 def test_run_all_starts_the_bridge_prints_the_url_and_ends_with_the_fade(tmp_path):
     sdk_port, legacy_port = _free_ports(2)
     run = Proc([REPO / '.venv' / 'bin' / 'python', '-m', 'asagao_ros.run_all',

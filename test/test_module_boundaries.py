@@ -8,6 +8,10 @@ ROS_MODULES = ('rclpy', 'builtin_interfaces', 'std_msgs', 'visualization_msgs',
                'geometry_msgs', 'rcl_interfaces', 'diagnostic_msgs', 'std_srvs')
 
 
+# Standard-library names that are public API despite the underscore (documented).
+DOCUMENTED_PUBLIC = {('os', '_exit')}
+
+
 def _private(name):
     return name.startswith('_') and not name.startswith('__')
 
@@ -35,7 +39,8 @@ def _foreign_private_uses(path):
     uses = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute) and _private(node.attr) and node.attr not in own:
-            if not (isinstance(node.value, ast.Name) and node.value.id in ('self', 'cls')):
+            owner = node.value.id if isinstance(node.value, ast.Name) else None
+            if owner not in ('self', 'cls') and (owner, node.attr) not in DOCUMENTED_PUBLIC:
                 uses.append(f'{path.relative_to(PACKAGE.parent)}:{node.lineno} .{node.attr}')
     return uses
 

@@ -223,6 +223,42 @@ def test_sigterm_closes_the_file_and_exits_zero(ros_env, publisher_node, tmp_pat
     assert [m.name for m in metadata] == ['rosbag2']
 
 
+def test_a_stalled_ros_teardown_ends_within_its_deadline_after_the_file_is_closed(
+        ros_env, publisher_node, tmp_path, stalled_teardown_cmd):
+    """If rclpy's teardown hangs (DDS did once in CI), the recorder, its MCAP already
+    closed, ends within shutdown.TEARDOWN_TIMEOUT_S with exit 0 and every message kept."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    from asagao_ros.shutdown import TEARDOWN_TIMEOUT_S
+    output = tmp_path / 'stalled.mcap'
+    diag_pub = publisher_node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+    env = dict(ros_env, PYTHONPATH=REPO + os.pathsep + ros_env.get('PYTHONPATH', ''))
+    proc = subprocess.Popen(
+        stalled_teardown_cmd('asagao_ros.recorder_node', '--ros-args', '-p', f'output:={output}',
+                             '-p', "topics:=['/diagnostics']"),
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: diag_pub.get_subscription_count() > 0, START_TIMEOUT_S,
+                 'the recorder to subscribe', proc)
+        sent = [make_diagnostics(i) for i in range(3)]
+        for msg in sent:
+            diag_pub.publish(msg)
+        time.sleep(1.0)
+        asked = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=TEARDOWN_TIMEOUT_S + EXIT_TIMEOUT_S)
+        took_s = time.monotonic() - asked
+    finally:
+        kill(proc)
+    assert proc.returncode == 0, err
+    assert TEARDOWN_TIMEOUT_S - 0.5 < took_s < TEARDOWN_TIMEOUT_S + 5.0, took_s
+    assert 'shutdown did not finish' in err and 'stalled_teardown' in err, err
+    summary, _, messages = read_all(output)
+    assert summary is not None
+    assert [deserialize_message(m.data, DiagnosticArray) for _, _, m in messages] == sent
+
+
 def test_sigkill_loses_only_the_open_chunk(ros_env, publisher_node, tmp_path):
     from rclpy.serialization import deserialize_message
     from visualization_msgs.msg import Marker

@@ -624,10 +624,16 @@ def _read_lines(stream, lines):
         lines.append(line)
 
 
+# run_all's bridge on ports the system picks, so a `make run` on this machine (8765, 8766)
+# and these tests never meet.
+ANY_FOXGLOVE_PORTS = ('--foxglove-port', '0', '--foxglove-legacy-port', '0')
+
+
 def test_run_all_records_and_stops_on_sigint(ros_env, tmp_path):
     output = tmp_path / 'run.mcap'
     proc = start(ros_env, 'asagao_ros.run_all',
-                 args=('--params-file', 'params/pillar.yaml', '--output', str(output)))
+                 args=('--params-file', 'params/pillar.yaml', '--output', str(output),
+                       *ANY_FOXGLOVE_PORTS))
     out, err = [], []
     readers = [threading.Thread(target=_read_lines, args=(proc.stdout, out), daemon=True),
                threading.Thread(target=_read_lines, args=(proc.stderr, err), daemon=True)]
@@ -662,7 +668,8 @@ def test_run_all_ends_by_itself_when_the_fade_finishes(ros_env, tmp_path):
     # A short fade (0.5 h of plant time in 1 s) ends before any contact, so it settles fast.
     proc = start(ros_env, 'asagao_ros.run_all',
                  args=('--params-file', 'params/pillar.yaml', '--output', str(output),
-                       '--param', 'plant_hours_per_second:=0.5', '--param', 'end_time_h:=0.5'))
+                       '--param', 'plant_hours_per_second:=0.5', '--param', 'end_time_h:=0.5',
+                       *ANY_FOXGLOVE_PORTS))
     try:
         out, err = proc.communicate(timeout=90.0)
         assert proc.returncode == 0, err
@@ -687,7 +694,8 @@ def test_run_all_plays_a_garden_one_node_per_flower(ros_env, tmp_path):
     assert len(expected) == 3
     proc = start(ros_env, 'asagao_ros.run_all',
                  args=('--params-file', 'params/garden.yaml', '--output', str(output),
-                       '--param', 'plant_hours_per_second:=0.5', '--param', 'end_time_h:=0.5'))
+                       '--param', 'plant_hours_per_second:=0.5', '--param', 'end_time_h:=0.5',
+                       *ANY_FOXGLOVE_PORTS))
     try:
         out, err = proc.communicate(timeout=150.0)
         assert proc.returncode == 0, err
