@@ -396,6 +396,54 @@ def resolve_contacts(x_start, x, v, pair_node, pair_tri, triangles, offset, cont
 
 
 @njit(cache=True)
+def any_crossing(x_start, x, pair_node, pair_tri, triangles):
+    """Does some node's step x_start -> x cross a face of its pairs? Read only: the same
+    tests as :func:`resolve_contacts`, which then has nothing to do when this says no."""
+    hit = np.empty(8)
+    for p in range(pair_node.shape[0]):
+        i = pair_node[p]
+        tri = triangles[pair_tri[p]]
+        if _misses_triangle_box(x_start, x, i, x, tri, SKIP_SLACK_M):
+            continue
+        if _crossing(x_start, x, i, tri, hit):
+            return True
+    return False
+
+
+@njit(cache=True)
+def pair_box_gaps(x, pair_node, pair_tri, triangles):
+    """Per pair, how far [m] its node lies outside its face's box at ``x``, along the
+    axis where that is largest (negative inside the box)."""
+    gap = np.empty(pair_node.shape[0])
+    for p in range(pair_node.shape[0]):
+        i = pair_node[p]
+        tri = triangles[pair_tri[p]]
+        g = -math.inf
+        for d in range(3):
+            a = x[tri[0], d]
+            b = x[tri[1], d]
+            c = x[tri[2], d]
+            g = max(g, min(a, min(b, c)) - x[i, d], x[i, d] - max(a, max(b, c)))
+        gap[p] = g
+    return gap
+
+
+@njit(cache=True)
+def near_pairs(pair_node, pair_tri, pair_gap, reach_m, thickness):
+    """The pairs (in their order) that can still act while no node is farther than
+    ``reach_m`` [m] from where ``pair_gap`` (:func:`pair_box_gaps`) was measured.
+
+    A node and each corner of a face move at most reach_m, so a pair's box gap shrinks
+    by at most 2 reach_m. A pair whose gap stays above ``thickness`` [m] (plus twice the
+    slack, for rounding) is skipped by the box pretests of :func:`contact_forces` and of
+    a crossing, so leaving it out changes no bit of either.
+    """
+    limit = thickness + 2.0 * SKIP_SLACK_M + 2.0 * reach_m
+    keep = pair_gap <= limit
+    return pair_node[keep], pair_tri[keep]
+
+
+@njit(cache=True)
 def contact_forces(x, force, pair_node, pair_tri, triangles, thickness, stiffness):
     """Add penalty forces [N] of the resting contacts to ``force``; return how many.
 

@@ -11,9 +11,15 @@ import math
 import numpy as np
 from numba import njit
 
-from .collision import (build_candidate_pairs, clamp_to_base_plane, contact_forces,
-                        count_crossings, resolve_contacts)
+from .collision import (any_crossing, build_candidate_pairs, clamp_to_base_plane,
+                        contact_forces, count_crossings, near_pairs, pair_box_gaps,
+                        resolve_contacts)
 from .kernels import integrate, spring_forces
+
+# How much farther [m] than the nodes have moved since the list build the near pairs
+# reach: each refresh is a pass over the candidates, each 0.1 mm more of reach keeps
+# about a tenth more of them (the flower, fast.yaml).
+NEAR_SKIN_M = 5e-5
 
 # Indices into the persistent int64 collision state array.
 STATE_CONTACT_SEEN = 0  # 1 once any node touched a face: the tip-only phase is over
@@ -42,6 +48,14 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
     stats = np.zeros(STAT_SIZE)
     pair_node = np.empty(0, dtype=np.int32)
     pair_tri = np.empty(0, dtype=np.int32)
+    pair_gap = np.empty(0)
+    # The near pairs: the candidates that can act while no node is farther than ``reach``
+    # [m] from x_build. Each step runs the contact forces and the crossing test on them
+    # alone, and the full crossing response only if they show a crossing.
+    near_node = pair_node
+    near_tri = pair_tri
+    reach = -1.0
+    moved2 = 0.0    # the largest squared move [m^2] of a free node since the list build
     need_build = scope != SCOPE_NONE
     # Rebuild once a node has moved (margin - thickness) / 2: until then no node and face
     # outside the lists can have come within the contact thickness of each other.
@@ -61,14 +75,23 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
                 x_build[i, 2] = x[i, 2]
             stats[STAT_REBUILDS] += 1
             need_build = False
+            pair_gap = pair_box_gaps(x, pair_node, pair_tri, triangles)
+            moved2 = 0.0
+            reach = -1.0
         for n in range(free_nodes.shape[0]):
             i = free_nodes[n]
             x_start[i, 0] = x[i, 0]
             x_start[i, 1] = x[i, 1]
             x_start[i, 2] = x[i, 2]
         spring_forces(x, spring_i, spring_j, spring_k, spring_rest, gravity_force, force)
-        if scope != SCOPE_NONE and pair_node.shape[0] > 0 and contact_stiffness > 0.0:
-            resting = contact_forces(x, force, pair_node, pair_tri, triangles,
+        colliding = scope != SCOPE_NONE and pair_node.shape[0] > 0
+        moved_start = math.sqrt(moved2)
+        if colliding and moved_start > reach:
+            reach = moved_start + NEAR_SKIN_M
+            near_node, near_tri = near_pairs(pair_node, pair_tri, pair_gap, reach,
+                                             contact_thickness)
+        if colliding and contact_stiffness > 0.0:
+            resting = contact_forces(x, force, near_node, near_tri, triangles,
                                      contact_thickness, contact_stiffness)
             if resting > 0 and collision_state[0] == 0:
                 collision_state[0] = 1
@@ -79,7 +102,15 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
         base = clamp_to_base_plane(x, v, free_nodes, base_z, offset)
         stats[STAT_BASE_CONTACTS] += base
         touched = 0
-        if scope != SCOPE_NONE and pair_node.shape[0] > 0:
+        if colliding:
+            moved2 = _largest_move2(x, x_build, free_nodes)
+            moved_end = math.sqrt(moved2)
+            if moved_end > reach:
+                reach = max(moved_start, moved_end) + NEAR_SKIN_M
+                near_node, near_tri = near_pairs(pair_node, pair_tri, pair_gap, reach,
+                                                 contact_thickness)
+        # No near pair crossed: then no candidate did, and the response would move nothing.
+        if colliding and any_crossing(x_start, x, near_node, near_tri, triangles):
             # A node put back on one face can still be across a neighbouring one (a fold,
             # a shared edge): a few passes settle that.
             for _ in range(3):
@@ -98,13 +129,7 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
             stats[STAT_CROSSINGS] += count_crossings(x_start, x, free_nodes, triangles,
                                                      nbr_ptr, nbr_idx)
         if touched > 0 or base > 0:
-            largest2 = 0.0
-            for n in range(free_nodes.shape[0]):
-                i = free_nodes[n]
-                d2 = ((x[i, 0] - x_start[i, 0]) ** 2 + (x[i, 1] - x_start[i, 1]) ** 2
-                      + (x[i, 2] - x_start[i, 2]) ** 2)
-                largest2 = max(largest2, d2)
-            largest = math.sqrt(largest2)
+            largest = math.sqrt(_largest_move2(x, x_start, free_nodes))
         steps += 1
         if not math.isfinite(largest):
             break
@@ -112,13 +137,22 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
             stats[STAT_SETTLED] = 1.0
             break
         if scope != SCOPE_NONE and not need_build:
-            for n in range(free_nodes.shape[0]):
-                i = free_nodes[n]
-                d2 = ((x[i, 0] - x_build[i, 0]) ** 2 + (x[i, 1] - x_build[i, 1]) ** 2
-                      + (x[i, 2] - x_build[i, 2]) ** 2)
-                if d2 > half_margin2:
-                    need_build = True
-                    break
+            if touched > 0 or not colliding:
+                moved2 = _largest_move2(x, x_build, free_nodes)
+            if moved2 > half_margin2:
+                need_build = True
     stats[STAT_STEPS] = steps
     stats[STAT_LAST_MOVE] = largest
     return stats
+
+
+@njit(cache=True)
+def _largest_move2(x, x_ref, nodes):
+    """The largest squared distance [m^2] of ``nodes`` from ``x_ref``."""
+    largest2 = 0.0
+    for n in range(nodes.shape[0]):
+        i = nodes[n]
+        d2 = ((x[i, 0] - x_ref[i, 0]) ** 2 + (x[i, 1] - x_ref[i, 1]) ** 2
+              + (x[i, 2] - x_ref[i, 2]) ** 2)
+        largest2 = max(largest2, d2)
+    return largest2
