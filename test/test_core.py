@@ -372,15 +372,16 @@ def test_the_box_pretests_skip_no_pair_the_exact_node_face_tests_act_on(seed):
 
 @pytest.mark.parametrize('seed', range(5))
 def test_the_near_pairs_keep_every_pair_that_can_act_while_nodes_stay_within_reach(seed):
-    """relax runs the contact forces and the crossing test on the near pairs only (box gap
-    at the list build within thickness + 2 x reach): with every node, face corners too,
+    """relax runs the contact forces and the crossing test on the near pairs only (a lower
+    bound on their distance at the list build within thickness + 2 x reach): with every
+    node, face corners too,
     moved up to the reach from the build, the forces are bit for bit those of all pairs,
     and a crossing is seen exactly when one exists among all pairs."""
     from asagao_ros.core import collision
     x_build, _, triangles, pair_node, pair_tri = _near_miss_scene(seed)
     thickness, stiffness, reach_m = 5e-4, 30.0, 2e-4
-    gap = collision.pair_box_gaps(x_build, pair_node, pair_tri, triangles)
-    near_node, near_tri = collision.near_pairs(pair_node, pair_tri, gap, reach_m, thickness)
+    bound = collision.pair_distance_bounds(x_build, pair_node, pair_tri, triangles)
+    near_node, near_tri = collision.near_pairs(pair_node, pair_tri, bound, reach_m, thickness)
     assert 0.05 * pair_node.size < near_node.size < 0.5 * pair_node.size
     rng = np.random.default_rng(100 + seed)
     hit = np.empty(8)

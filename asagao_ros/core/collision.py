@@ -72,13 +72,13 @@ def _triangle_boxes(x, triangles):
 
 @njit(cache=True, inline='always')
 def _box_distance2(x, i, box, f):
+    # Without branches: which side of a face's box a node lies on is a coin toss for the
+    # branch predictor, and the broad phase runs this for every face of a node's cell.
     d2 = 0.0
     for d in range(3):
         p = x[i, d]
-        if p < box[f, d]:
-            d2 += (box[f, d] - p) ** 2
-        elif p > box[f, 3 + d]:
-            d2 += (p - box[f, 3 + d]) ** 2
+        g = max(box[f, d] - p, p - box[f, 3 + d], 0.0)
+        d2 += g * g
     return d2
 
 
@@ -156,8 +156,10 @@ def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axi
                 count += 1
         return pn[:count].copy(), pt[:count].copy()
     # Uniform grid over the triangles' boxes inflated by the margin.
-    # Cells about a typical face wide: a larger face is registered in every cell its
-    # inflated box overlaps, so a node's own cell always lists every face near it.
+    # Cells about a typical face wide. Each node sits in one cell; each face visits every
+    # cell its inflated box overlaps and tests the nodes there (the face's box stays in
+    # registers, the nodes' positions in cache). A pair is found exactly when the node's
+    # cell is among its face's, whatever the cell size.
     lo = np.empty(3)
     extent = np.empty(t_count)
     for f in range(t_count):
@@ -170,7 +172,7 @@ def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axi
         span[d] = np.max(box[:, 3 + d]) + margin - lo[d]
     # A scene spread far apart (a node flung off by a diverging run) would make the dense
     # grid huge: cells grow until there are at most a few per face (still exact, only
-    # more candidates per cell).
+    # more nodes per cell).
     limit = max(4096.0, 8.0 * t_count)
     while (span[0] / cell + 1.0) * (span[1] / cell + 1.0) * (span[2] / cell + 1.0) > limit:
         cell *= 1.5
@@ -178,49 +180,73 @@ def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axi
     for d in range(3):
         dims[d] = int(span[d] / cell) + 1
     n_cells = dims[0] * dims[1] * dims[2]
-    counts = np.zeros(n_cells + 1, dtype=np.int64)
-    c0 = np.empty(3, dtype=np.int64)
-    c1 = np.empty(3, dtype=np.int64)
-    for pass_ in range(2):
-        if pass_ == 1:
-            for c in range(n_cells):
-                counts[c + 1] += counts[c]
-            fill = counts[:-1].copy()
-            entries = np.empty(counts[n_cells], dtype=np.int32)
-        for f in range(t_count):
-            for d in range(3):
-                c0[d] = int((box[f, d] - margin - lo[d]) / cell)
-                c1[d] = min(int((box[f, 3 + d] + margin - lo[d]) / cell), dims[d] - 1)
-            for a in range(c0[0], c1[0] + 1):
-                for b in range(c0[1], c1[1] + 1):
-                    for c in range(c0[2], c1[2] + 1):
-                        key = (a * dims[1] + b) * dims[2] + c
-                        if pass_ == 0:
-                            counts[key + 1] += 1
-                        else:
-                            entries[fill[key]] = f
-                            fill[key] += 1
-    for n in range(nodes.shape[0]):
+    # The nodes by cell (a node outside the grid is farther than the margin from every
+    # face box along some axis: it has no pair).
+    k_count = nodes.shape[0]
+    start = np.zeros(n_cells + 1, dtype=np.int64)
+    node_key = np.empty(k_count, dtype=np.int64)
+    for n in range(k_count):
         i = nodes[n]
-        ok = True
         key = 0
         for d in range(3):
             k = int((x[i, d] - lo[d]) / cell)
             if k < 0 or k >= dims[d]:
-                ok = False
+                key = -1
                 break
             key = key * dims[d] + k
-        if not ok:
-            continue
-        for r in range(counts[key], counts[key + 1]):
-            f = entries[r]
-            if _box_distance2(x, i, box, f) > margin2:
-                continue
-            if _is_excluded(i, triangles[f], nbr_ptr, nbr_idx):
-                continue
-            pn, pt = _append(pn, pt, count, i, f)
-            count += 1
-    return pn[:count].copy(), pt[:count].copy()
+        node_key[n] = key
+        if key >= 0:
+            start[key + 1] += 1
+    for c in range(n_cells):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    in_cell = np.empty(start[n_cells], dtype=np.int64)
+    for n in range(k_count):
+        if node_key[n] >= 0:
+            in_cell[fill[node_key[n]]] = n
+            fill[node_key[n]] += 1
+    # Faces in ascending order, each against the nodes of its cells: (node rank, face).
+    c0 = np.empty(3, dtype=np.int64)
+    c1 = np.empty(3, dtype=np.int64)
+    for f in range(t_count):
+        for d in range(3):
+            c0[d] = int((box[f, d] - margin - lo[d]) / cell)
+            c1[d] = min(int((box[f, 3 + d] + margin - lo[d]) / cell), dims[d] - 1)
+        t0 = triangles[f, 0]
+        t1 = triangles[f, 1]
+        t2 = triangles[f, 2]
+        for a in range(c0[0], c1[0] + 1):
+            for b in range(c0[1], c1[1] + 1):
+                for c in range(c0[2], c1[2] + 1):
+                    key = (a * dims[1] + b) * dims[2] + c
+                    for r in range(start[key], start[key + 1]):
+                        n = in_cell[r]
+                        i = nodes[n]
+                        # Written always, kept by the count: whether a face of a node's
+                        # cell is near it is a coin toss, and a branch on it costs more
+                        # than the test (3x the whole broad phase, measured).
+                        if count == pn.shape[0]:
+                            pn, pt = _append(pn, pt, count, n, f)
+                        pn[count] = n
+                        pt[count] = f
+                        # (Its own faces only: see _is_excluded.)
+                        count += ((_box_distance2(x, i, box, f) <= margin2)
+                                  & (i != t0) & (i != t1) & (i != t2))
+    # Grouped by node in the order of ``nodes``, faces ascending within a node (a stable
+    # counting sort of the face-ordered finds).
+    group = np.zeros(k_count + 1, dtype=np.int64)
+    for p in range(count):
+        group[pn[p] + 1] += 1
+    for n in range(k_count):
+        group[n + 1] += group[n]
+    pair_node = np.empty(count, dtype=np.int32)
+    pair_tri = np.empty(count, dtype=np.int32)
+    for p in range(count):
+        slot = group[pn[p]]
+        pair_node[slot] = nodes[pn[p]]
+        pair_tri[slot] = pt[p]
+        group[pn[p]] = slot + 1
+    return pair_node, pair_tri
 
 
 @njit(cache=True, inline='always')
@@ -411,35 +437,45 @@ def any_crossing(x_start, x, pair_node, pair_tri, triangles):
 
 
 @njit(cache=True)
-def pair_box_gaps(x, pair_node, pair_tri, triangles):
-    """Per pair, how far [m] its node lies outside its face's box at ``x``, along the
-    axis where that is largest (negative inside the box)."""
-    gap = np.empty(pair_node.shape[0])
+def pair_distance_bounds(x, pair_node, pair_tri, triangles):
+    """Per pair, a lower bound [m] on the distance from its node to its face at ``x``: the
+    larger of the node's distance to the face's box (along the axis where it is largest)
+    and, for a face that is not a sliver, its distance to the face's plane."""
+    bound = np.empty(pair_node.shape[0])
     for p in range(pair_node.shape[0]):
         i = pair_node[p]
-        tri = triangles[pair_tri[p]]
+        a, b, c = triangles[pair_tri[p], 0], triangles[pair_tri[p], 1], triangles[pair_tri[p], 2]
         g = -math.inf
         for d in range(3):
-            a = x[tri[0], d]
-            b = x[tri[1], d]
-            c = x[tri[2], d]
-            g = max(g, min(a, min(b, c)) - x[i, d], x[i, d] - max(a, max(b, c)))
-        gap[p] = g
-    return gap
+            g = max(g, min(x[a, d], min(x[b, d], x[c, d])) - x[i, d],
+                    x[i, d] - max(x[a, d], max(x[b, d], x[c, d])))
+        e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, ok = face_frame(x, a, b, c)
+        # The plane's normal is good to rounding only where the corner angle is not tiny
+        # (sin above 1e-3); a sliver keeps the box bound alone.
+        if ok:
+            cross2 = ((e1y * e2z - e1z * e2y) ** 2 + (e1z * e2x - e1x * e2z) ** 2
+                      + (e1x * e2y - e1y * e2x) ** 2)
+            if cross2 >= 1e-6 * (e1x * e1x + e1y * e1y + e1z * e1z) * (
+                    e2x * e2x + e2y * e2y + e2z * e2z):
+                g = max(g, abs((x[i, 0] - x[a, 0]) * nx + (x[i, 1] - x[a, 1]) * ny
+                               + (x[i, 2] - x[a, 2]) * nz))
+        bound[p] = g
+    return bound
 
 
 @njit(cache=True)
-def near_pairs(pair_node, pair_tri, pair_gap, reach_m, thickness):
+def near_pairs(pair_node, pair_tri, pair_bound, reach_m, thickness):
     """The pairs (in their order) that can still act while no node is farther than
-    ``reach_m`` [m] from where ``pair_gap`` (:func:`pair_box_gaps`) was measured.
+    ``reach_m`` [m] from where ``pair_bound`` (:func:`pair_distance_bounds`) was measured.
 
-    A node and each corner of a face move at most reach_m, so a pair's box gap shrinks
-    by at most 2 reach_m. A pair whose gap stays above ``thickness`` [m] (plus twice the
-    slack, for rounding) is skipped by the box pretests of :func:`contact_forces` and of
-    a crossing, so leaving it out changes no bit of either.
+    A node and each corner of a face move at most reach_m, so the distance between them
+    shrinks by at most 2 reach_m. A resting contact needs it below ``thickness`` [m]; a
+    crossing needs it to reach 0 on the way. A pair whose bound stays above thickness
+    (plus twice the skip slack, for rounding) can do neither, so leaving it out changes
+    no bit of the forces or the crossings.
     """
     limit = thickness + 2.0 * SKIP_SLACK_M + 2.0 * reach_m
-    keep = pair_gap <= limit
+    keep = pair_bound <= limit
     return pair_node[keep], pair_tri[keep]
 
 

@@ -12,13 +12,12 @@ import numpy as np
 from numba import njit
 
 from .collision import (any_crossing, build_candidate_pairs, clamp_to_base_plane,
-                        contact_forces, count_crossings, near_pairs, pair_box_gaps,
+                        contact_forces, count_crossings, near_pairs, pair_distance_bounds,
                         resolve_contacts)
 from .kernels import integrate, spring_forces
 
 # How much farther [m] than the nodes have moved since the list build the near pairs
-# reach: each refresh is a pass over the candidates, each 0.1 mm more of reach keeps
-# about a tenth more of them (the flower, fast.yaml).
+# reach: each refresh is a pass over the candidates, a larger reach keeps more of them.
 NEAR_SKIN_M = 5e-5
 
 # Indices into the persistent int64 collision state array.
@@ -48,7 +47,7 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
     stats = np.zeros(STAT_SIZE)
     pair_node = np.empty(0, dtype=np.int32)
     pair_tri = np.empty(0, dtype=np.int32)
-    pair_gap = np.empty(0)
+    pair_bound = np.empty(0)
     # The near pairs: the candidates that can act while no node is farther than ``reach``
     # [m] from x_build. Each step runs the contact forces and the crossing test on them
     # alone, and the full crossing response only if they show a crossing.
@@ -75,7 +74,7 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
                 x_build[i, 2] = x[i, 2]
             stats[STAT_REBUILDS] += 1
             need_build = False
-            pair_gap = pair_box_gaps(x, pair_node, pair_tri, triangles)
+            pair_bound = pair_distance_bounds(x, pair_node, pair_tri, triangles)
             moved2 = 0.0
             reach = -1.0
         for n in range(free_nodes.shape[0]):
@@ -88,7 +87,7 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
         moved_start = math.sqrt(moved2)
         if colliding and moved_start > reach:
             reach = moved_start + NEAR_SKIN_M
-            near_node, near_tri = near_pairs(pair_node, pair_tri, pair_gap, reach,
+            near_node, near_tri = near_pairs(pair_node, pair_tri, pair_bound, reach,
                                              contact_thickness)
         if colliding and contact_stiffness > 0.0:
             resting = contact_forces(x, force, near_node, near_tri, triangles,
@@ -107,7 +106,7 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
             moved_end = math.sqrt(moved2)
             if moved_end > reach:
                 reach = max(moved_start, moved_end) + NEAR_SKIN_M
-                near_node, near_tri = near_pairs(pair_node, pair_tri, pair_gap, reach,
+                near_node, near_tri = near_pairs(pair_node, pair_tri, pair_bound, reach,
                                                  contact_thickness)
         # No near pair crossed: then no candidate did, and the response would move nothing.
         if colliding and any_crossing(x_start, x, near_node, near_tri, triangles):
