@@ -15,10 +15,10 @@ import numpy as np
 import _common  # noqa: E402,F401  (the benches' set-up: the repository on sys.path)
 
 from asagao_ros.core import SimConfig, Simulation  # noqa: E402
-from asagao_ros.core.collision import (build_candidate_pairs, contact_forces,  # noqa: E402
-                                       resolve_contacts)
+from asagao_ros.core.collision import (any_crossing, build_candidate_pairs,  # noqa: E402
+                                       contact_forces, near_pairs, pair_distance_bounds)
 from asagao_ros.core.kernels import integrate, spring_forces  # noqa: E402
-from asagao_ros.core.model import inverse_mass  # noqa: E402
+from asagao_ros.core.relaxation import NEAR_SKIN_M  # noqa: E402
 
 
 def numpy_step(x, v, si, sj, k, rest, gravity, free, coeffs):
@@ -55,9 +55,10 @@ def main(argv=None):
     tris = sim.collision_triangles
     pn, pt = build_candidate_pairs(x0, sim.free_nodes, tris, sim.nbr_ptr, sim.nbr_idx,
                                    cfg.contact_margin_m, cfg.axis_window)
-    inv = inverse_mass(sim.model, sim.free_nodes)
+    # What relax tests each step: the near pairs, as right after a list build.
+    near_n, near_t = near_pairs(pn, pt, pair_distance_bounds(x0, pn, pt, tris), NEAR_SKIN_M,
+                                cfg.contact_thickness_m)
     force = np.empty_like(x0)
-    flags = np.zeros(sim.topology.node_count, np.int8)
 
     def numba_forces():
         spring_forces(x, si, sj, k, rest, sim.gravity_force, force)
@@ -66,12 +67,15 @@ def main(argv=None):
         integrate(x, v, force, sim.free_nodes, *coeffs)
 
     def numba_contacts():
-        contact_forces(x, force, pn, pt, tris, cfg.contact_thickness_m, cfg.contact_stiffness)
-        resolve_contacts(x0, x, v, pn, pt, tris, cfg.contact_offset_m, flags, inv)
+        contact_forces(x, force, near_n, near_t, tris, cfg.contact_thickness_m,
+                       cfg.contact_stiffness)
+        any_crossing(x0, x, near_n, near_t, tris)
 
     def numba_build():
-        build_candidate_pairs(x, sim.free_nodes, tris, sim.nbr_ptr, sim.nbr_idx,
-                              cfg.contact_margin_m, cfg.axis_window)
+        build_pn, build_pt = build_candidate_pairs(
+            x, sim.free_nodes, tris, sim.nbr_ptr, sim.nbr_idx, cfg.contact_margin_m,
+            cfg.axis_window)
+        pair_distance_bounds(x, build_pn, build_pt, tris)
 
     def numpy_full():
         numpy_step(x, v, si, sj, k, rest, sim.gravity_force, sim.free_nodes, coeffs)
@@ -97,12 +101,14 @@ def main(argv=None):
     med = {name: float(np.median(s)) * 1e6 for name, s in samples.items()}
     core = med['forces'] + med['integration']
     result = {'repeats': args.repeats, 'steps': args.steps, 'pairs': int(pn.shape[0]),
+              'near_pairs': int(near_n.shape[0]),
               'median_us': med, 'numpy_over_numba_forces_and_integration':
               med['numpy_forces_and_integration'] / core}
     if args.json:
         print(json.dumps(result, indent=1))
         return
-    print(f'flower at 1 h, {pn.shape[0]} candidate pairs; medians of {args.repeats} rounds:')
+    print(f'flower at 1 h, {pn.shape[0]} candidate pairs, {near_n.shape[0]} near ones; '
+          f'medians of {args.repeats} rounds:')
     for name, us in med.items():
         print(f'  {name:32s} {us:9.1f} us')
     print(f'  NumPy / Numba (forces + integration): {result["numpy_over_numba_forces_and_integration"]:.1f}x')

@@ -197,6 +197,18 @@ def test_records_late_joined_latched_marker_and_diagnostics(ros_env, publisher_n
     assert counts['/diagnostics'] == len(diagnostics)
 
 
+def send_diagnostics(diag_pub, proc, count=3):
+    """Once the recorder subscribed, publish ``count`` DiagnosticArrays and give them a
+    second to arrive; returns them."""
+    wait_for(lambda: diag_pub.get_subscription_count() > 0, START_TIMEOUT_S,
+             'the recorder to subscribe', proc)
+    sent = [make_diagnostics(i) for i in range(count)]
+    for msg in sent:
+        diag_pub.publish(msg)
+    time.sleep(1.0)
+    return sent
+
+
 def test_sigterm_closes_the_file_and_exits_zero(ros_env, publisher_node, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.serialization import deserialize_message
@@ -205,12 +217,7 @@ def test_sigterm_closes_the_file_and_exits_zero(ros_env, publisher_node, tmp_pat
     diag_pub = publisher_node.create_publisher(DiagnosticArray, '/diagnostics', 10)
     proc = start_recorder(ros_env, output, topics="['/diagnostics']")
     try:
-        wait_for(lambda: diag_pub.get_subscription_count() > 0, START_TIMEOUT_S,
-                 'the recorder to subscribe', proc)
-        sent = [make_diagnostics(i) for i in range(3)]
-        for msg in sent:
-            diag_pub.publish(msg)
-        time.sleep(1.0)
+        sent = send_diagnostics(diag_pub, proc)
         code, out, err = stop(proc, signal.SIGTERM)
     finally:
         kill(proc)
@@ -239,12 +246,7 @@ def test_a_stalled_ros_teardown_ends_within_its_deadline_after_the_file_is_close
                              '-p', "topics:=['/diagnostics']"),
         cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        wait_for(lambda: diag_pub.get_subscription_count() > 0, START_TIMEOUT_S,
-                 'the recorder to subscribe', proc)
-        sent = [make_diagnostics(i) for i in range(3)]
-        for msg in sent:
-            diag_pub.publish(msg)
-        time.sleep(1.0)
+        sent = send_diagnostics(diag_pub, proc)
         asked = time.monotonic()
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=TEARDOWN_TIMEOUT_S + EXIT_TIMEOUT_S)

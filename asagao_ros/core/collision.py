@@ -14,7 +14,10 @@ enter no cell, not even one next to its own, without crossing a tested face.
 Cost cuts: a candidate (node, face) list is built with a skin ``margin`` [m] and reused
 until some node has moved margin/2 since the build (then no pair outside the list can
 meet). The build itself uses the paper's axis window: nodes and faces are projected on the
-flower axis (z) and only faces whose z-range overlaps the node's are looked at.
+flower axis (z) and only faces whose z-range overlaps the node's are looked at (or, off
+the paper, a uniform grid). Between builds a short step tests only the near pairs: those
+whose distance, bounded below at the build (:func:`pair_distance_bounds`), can still have
+closed to the contact thickness (:func:`near_pairs`).
 """
 import math
 
