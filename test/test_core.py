@@ -372,36 +372,39 @@ def test_the_box_pretests_skip_no_pair_the_exact_node_face_tests_act_on(seed):
 
 @pytest.mark.parametrize('seed', range(5))
 def test_the_near_pairs_keep_every_pair_that_can_act_while_nodes_stay_within_reach(seed):
-    """relax runs the contact forces and the crossing test on the near pairs only (a lower
-    bound on their distance at the list build within thickness + 2 x reach): with every
-    node, face corners too,
-    moved up to the reach from the build, the forces are bit for bit those of all pairs,
+    """relax runs the contact forces and the crossing test on the near pairs only: a lower
+    bound on the distance at the list build within thickness + the node's reach + the
+    largest of its face corners'. With every node moved up to its own reach (face corners
+    too; one reach for all in odd seeds), the forces are bit for bit those of all pairs,
     and a crossing is seen exactly when one exists among all pairs."""
     from asagao_ros.core import collision
     x_build, _, triangles, pair_node, pair_tri = _near_miss_scene(seed)
-    thickness, stiffness, reach_m = 5e-4, 30.0, 2e-4
-    bound = collision.pair_distance_bounds(x_build, pair_node, pair_tri, triangles)
-    near_node, near_tri = collision.near_pairs(pair_node, pair_tri, bound, reach_m, thickness)
-    assert 0.05 * pair_node.size < near_node.size < 0.5 * pair_node.size
+    thickness, stiffness = 5e-4, 30.0
     rng = np.random.default_rng(100 + seed)
+    reach = np.full(len(x_build), 2e-4) if seed % 2 else rng.uniform(0.5e-4, 3e-4, len(x_build))
+    bound = collision.pair_distance_bounds(x_build, pair_node, pair_tri, triangles)
+    near_node, near_tri = collision.near_pairs(pair_node, pair_tri, bound, reach, triangles,
+                                               thickness)
+    assert 0.05 * pair_node.size < near_node.size < 0.5 * pair_node.size
     hit = np.empty(8)
     crossings = []
     corners = 3 * triangles.shape[0]     # the scene's faces own the first nodes
     for trial in range(26):
         if trial < 6:
-            # The worst case: along one axis the faces move the whole reach one way and
-            # the nodes the other, so gaps on that side shrink by exactly twice the reach.
+            # The worst case: along one axis the faces move their whole reach one way and
+            # the nodes the other, so gaps on that side shrink by both reaches.
             axis = np.zeros(3)
-            axis[trial // 2] = reach_m * (1.0 if trial % 2 else -1.0)
+            axis[trial // 2] = 1.0 if trial % 2 else -1.0
             moves = np.zeros((2,) + x_build.shape)
             moves[:, :corners] = axis
             moves[:, corners:] = -axis
             moves[0] *= 0.5
         else:
-            # Each node, a face corner too, moved the whole reach (then most of it).
+            # Each node, a face corner too, moved its whole reach (then most of it).
             moves = rng.normal(size=(2,) + x_build.shape)
             scale = 1.0 if trial < 16 else rng.uniform(0.5, 1.0, (2, len(x_build)))
-            moves *= (reach_m * scale / np.linalg.norm(moves, axis=2))[..., None]
+            moves *= (scale / np.linalg.norm(moves, axis=2))[..., None]
+        moves *= reach[None, :, None]
         x_start, x = x_build + moves[0], x_build + moves[1]
         force, near_force = np.zeros_like(x), np.zeros_like(x)
         count = collision.contact_forces(x, force, pair_node, pair_tri, triangles, thickness,

@@ -467,18 +467,23 @@ def pair_distance_bounds(x, pair_node, pair_tri, triangles):
 
 
 @njit(cache=True)
-def near_pairs(pair_node, pair_tri, pair_bound, reach_m, thickness):
-    """The pairs (in their order) that can still act while no node is farther than
-    ``reach_m`` [m] from where ``pair_bound`` (:func:`pair_distance_bounds`) was measured.
+def near_pairs(pair_node, pair_tri, pair_bound, node_reach, triangles, thickness):
+    """The pairs (in their order) that can still act while every node j stays within
+    ``node_reach[j]`` [m] of where ``pair_bound`` (:func:`pair_distance_bounds`) was
+    measured (0 for a node that does not move).
 
-    A node and each corner of a face move at most reach_m, so the distance between them
-    shrinks by at most 2 reach_m. A resting contact needs it below ``thickness`` [m]; a
-    crossing needs it to reach 0 on the way. A pair whose bound stays above thickness
-    (plus twice the skip slack, for rounding) can do neither, so leaving it out changes
-    no bit of the forces or the crossings.
+    The distance between a node and a face shrinks by at most the node's reach plus the
+    largest of its corners'. A resting contact needs it below ``thickness`` [m]; a crossing
+    needs it to reach 0 on the way. A pair whose bound stays above thickness (plus twice
+    the skip slack, for rounding) can do neither, so leaving it out changes no bit of the
+    forces or the crossings.
     """
-    limit = thickness + 2.0 * SKIP_SLACK_M + 2.0 * reach_m
-    keep = pair_bound <= limit
+    keep = np.empty(pair_node.shape[0], dtype=np.bool_)
+    for p in range(pair_node.shape[0]):
+        tri = triangles[pair_tri[p]]
+        corner = max(node_reach[tri[0]], max(node_reach[tri[1]], node_reach[tri[2]]))
+        keep[p] = pair_bound[p] <= (thickness + 2.0 * SKIP_SLACK_M
+                                    + node_reach[pair_node[p]] + corner)
     return pair_node[keep], pair_tri[keep]
 
 

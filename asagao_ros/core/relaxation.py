@@ -16,8 +16,8 @@ from .collision import (any_crossing, build_candidate_pairs, clamp_to_base_plane
                         resolve_contacts)
 from .kernels import integrate, spring_forces
 
-# How much farther [m] than the nodes have moved since the list build the near pairs
-# reach: each refresh is a pass over the candidates, a larger reach keeps more of them.
+# How much farther [m] than a node has moved since the list build its near pairs reach:
+# each refresh is a pass over the candidates, a larger reach keeps more of them.
 NEAR_SKIN_M = 5e-5
 
 # Indices into the persistent int64 collision state array.
@@ -48,12 +48,16 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
     pair_node = np.empty(0, dtype=np.int32)
     pair_tri = np.empty(0, dtype=np.int32)
     pair_bound = np.empty(0)
-    # The near pairs: the candidates that can act while no node is farther than ``reach``
-    # [m] from x_build. Each step runs the contact forces and the crossing test on them
-    # alone, and the full crossing response only if they show a crossing.
+    # The near pairs: the candidates that can act while every node j stays within
+    # node_reach[j] [m] of x_build. Each step runs the contact forces and the crossing
+    # test on them alone, and the full crossing response only if they show a crossing.
     near_node = pair_node
     near_tri = pair_tri
-    reach = -1.0
+    need_near = True
+    node_reach = np.zeros(x.shape[0])   # 0 for the fixed nodes: they never move
+    # Per node, its squared move [m^2] from x_build at the step's start and end.
+    move_start2 = np.zeros(x.shape[0])
+    move_end2 = np.zeros(x.shape[0])
     moved2 = 0.0    # the largest squared move [m^2] of a free node since the list build
     need_build = scope != SCOPE_NONE
     # Rebuild once a node has moved (margin - thickness) / 2: until then no node and face
@@ -76,7 +80,8 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
             need_build = False
             pair_bound = pair_distance_bounds(x, pair_node, pair_tri, triangles)
             moved2 = 0.0
-            reach = -1.0
+            move_start2[:] = 0.0
+            need_near = True
         for n in range(free_nodes.shape[0]):
             i = free_nodes[n]
             x_start[i, 0] = x[i, 0]
@@ -84,11 +89,11 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
             x_start[i, 2] = x[i, 2]
         spring_forces(x, spring_i, spring_j, spring_k, spring_rest, gravity_force, force)
         colliding = scope != SCOPE_NONE and pair_node.shape[0] > 0
-        moved_start = math.sqrt(moved2)
-        if colliding and moved_start > reach:
-            reach = moved_start + NEAR_SKIN_M
-            near_node, near_tri = near_pairs(pair_node, pair_tri, pair_bound, reach,
-                                             contact_thickness)
+        if colliding and (need_near or _beyond(move_start2, node_reach, free_nodes)):
+            _set_reach(node_reach, move_start2, move_start2, free_nodes)
+            near_node, near_tri = near_pairs(pair_node, pair_tri, pair_bound, node_reach,
+                                             triangles, contact_thickness)
+            need_near = False
         if colliding and contact_stiffness > 0.0:
             resting = contact_forces(x, force, near_node, near_tri, triangles,
                                      contact_thickness, contact_stiffness)
@@ -102,12 +107,11 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
         stats[STAT_BASE_CONTACTS] += base
         touched = 0
         if colliding:
-            moved2 = _largest_move2(x, x_build, free_nodes)
-            moved_end = math.sqrt(moved2)
-            if moved_end > reach:
-                reach = max(moved_start, moved_end) + NEAR_SKIN_M
-                near_node, near_tri = near_pairs(pair_node, pair_tri, pair_bound, reach,
-                                                 contact_thickness)
+            moved2 = _moves2(x, x_build, free_nodes, move_end2)
+            if _beyond(move_end2, node_reach, free_nodes):
+                _set_reach(node_reach, move_start2, move_end2, free_nodes)
+                near_node, near_tri = near_pairs(pair_node, pair_tri, pair_bound, node_reach,
+                                                 triangles, contact_thickness)
         # No near pair crossed: then no candidate did, and the response would move nothing.
         if colliding and any_crossing(x_start, x, near_node, near_tri, triangles):
             # A node put back on one face can still be across a neighbouring one (a fold,
@@ -137,12 +141,45 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
             break
         if scope != SCOPE_NONE and not need_build:
             if touched > 0 or not colliding:
-                moved2 = _largest_move2(x, x_build, free_nodes)
+                moved2 = _moves2(x, x_build, free_nodes, move_end2)
             if moved2 > half_margin2:
                 need_build = True
+        # This step's end is the next one's start.
+        move_start2, move_end2 = move_end2, move_start2
     stats[STAT_STEPS] = steps
     stats[STAT_LAST_MOVE] = largest
     return stats
+
+
+@njit(cache=True)
+def _moves2(x, x_ref, nodes, move2):
+    """Each node's squared distance [m^2] from ``x_ref`` into ``move2``; the largest."""
+    largest2 = 0.0
+    for n in range(nodes.shape[0]):
+        i = nodes[n]
+        d2 = ((x[i, 0] - x_ref[i, 0]) ** 2 + (x[i, 1] - x_ref[i, 1]) ** 2
+              + (x[i, 2] - x_ref[i, 2]) ** 2)
+        move2[i] = d2
+        largest2 = max(largest2, d2)
+    return largest2
+
+
+@njit(cache=True)
+def _beyond(move2, node_reach, nodes):
+    """Has some node moved farther than its reach?"""
+    for n in range(nodes.shape[0]):
+        i = nodes[n]
+        if move2[i] > node_reach[i] * node_reach[i]:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _set_reach(node_reach, move_a2, move_b2, nodes):
+    """Each node's reach: the larger of two squared moves' root, plus NEAR_SKIN_M."""
+    for n in range(nodes.shape[0]):
+        i = nodes[n]
+        node_reach[i] = math.sqrt(max(move_a2[i], move_b2[i])) + NEAR_SKIN_M
 
 
 @njit(cache=True)
