@@ -55,8 +55,11 @@ def main(argv=None):
     tris = sim.collision_triangles
     pn, pt = build_candidate_pairs(x0, sim.free_nodes, tris, sim.nbr_ptr, sim.nbr_idx,
                                    cfg.contact_margin_m, cfg.axis_window)
-    # What relax tests each step: the near pairs, as right after a list build.
-    near_n, near_t = near_pairs(pn, pt, pair_distance_bounds(x0, pn, pt, tris), NEAR_SKIN_M,
+    # What relax tests each step: the near pairs, as right after a list build (every free
+    # node's reach the skin).
+    reach = np.zeros(sim.topology.node_count)
+    reach[sim.free_nodes] = NEAR_SKIN_M
+    near_n, near_t = near_pairs(pn, pt, pair_distance_bounds(x0, pn, pt, tris), reach, tris,
                                 cfg.contact_thickness_m)
     force = np.empty_like(x0)
 

@@ -1,7 +1,7 @@
 # PRESET fast: a looser stopping rule and a larger short step (0.5 ms, below the 0.547 ms
 # bound; a gamma change that lowers the bound below it is refused with the reason).
-# Measured (bench/tradeoff.py, whole flower, 5 h, 2026-12-17, AMD EPYC): 0.42 s (38x faster
-# than the default's 16.1 s, two fades at a time; 0.33 s alone), 10 mm RMS / 35 mm max from the reference (the default: 3.8 / 19 mm),
+# Measured (bench/tradeoff.py, whole flower, 5 h, 2026-12-17, AMD EPYC): 0.31 s (55x faster
+# than the default's 17.3 s, two fades at a time; 0.27 s alone), 10 mm RMS / 35 mm max from the reference (the default: 3.8 / 19 mm),
 # every long step settled by delta_x, no node inside the petal, but the paper's node-face
 # collision lets edges pass through faces: up to 240 exact self-intersections and 65
 # inverted cells (the default: 0 and 0).
