@@ -1,8 +1,9 @@
 """A deadline on a node's teardown, once its work is safe.
 
-rclpy's node and context teardown call into the DDS layer, and a process can hang there
-(CI saw the Foxglove bridge still alive 20 s after its SIGINT, with nothing left to
-deliver; ``run_all`` then had to kill it and failed the run). A node whose output is
+rclpy's node and context teardown call into the DDS layer, which is known to hang on
+rare occasions. CI once saw the Foxglove bridge still alive 20 s after its SIGINT, with
+nothing left to deliver (where it hung is not known: it did not recur in 100 tries), and
+``run_all`` then had to kill it and failed the run. A node whose output is
 already delivered or written loses nothing by ending without that teardown, so the last
 steps of ``main`` run under :func:`deadline`: past it, every thread's stack goes to stderr
 (for a bug report) and the process ends with the exit code it would have returned.

@@ -47,8 +47,8 @@ def ros_context():
         rclpy.try_shutdown(context=context)
 
 
-# Runs a node's module as ``python -m`` would, with rclpy's teardown made to hang (as DDS
-# teardown did once in CI); the stack dump then names ``stalled_teardown``.
+# Runs a node's module as ``python -m`` would, with rclpy's teardown made to hang (the
+# bridge's shutdown hung once in CI); the stack dump then names ``stalled_teardown``.
 _STALLED_TEARDOWN = '''
 import runpy, sys, time
 import rclpy

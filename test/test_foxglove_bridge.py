@@ -418,8 +418,8 @@ def test_a_port_in_use_is_a_clear_error():
 
 def test_a_stalled_ros_teardown_ends_within_its_deadline_with_exit_0_and_the_stacks(
         stalled_teardown_cmd):
-    """After SIGINT the servers close; if rclpy's teardown then hangs (DDS did once in
-    CI), the bridge still ends within shutdown.TEARDOWN_TIMEOUT_S, exit 0, and prints the
+    """After SIGINT the servers close; if rclpy's teardown then hangs (the bridge's
+    shutdown did once in CI), it still ends within shutdown.TEARDOWN_TIMEOUT_S, exit 0, and prints the
     threads' stacks naming the stalled call."""
     from asagao_ros.shutdown import TEARDOWN_TIMEOUT_S
     bridge = Proc(stalled_teardown_cmd('asagao_ros.foxglove_bridge', '--port', 0,

@@ -232,8 +232,9 @@ def test_sigterm_closes_the_file_and_exits_zero(ros_env, publisher_node, tmp_pat
 
 def test_a_stalled_ros_teardown_ends_within_its_deadline_after_the_file_is_closed(
         ros_env, publisher_node, tmp_path, stalled_teardown_cmd):
-    """If rclpy's teardown hangs (DDS did once in CI), the recorder, its MCAP already
-    closed, ends within shutdown.TEARDOWN_TIMEOUT_S with exit 0 and every message kept."""
+    """If rclpy's teardown hangs (a bridge's shutdown did once in CI), the recorder, its
+    MCAP already closed, ends within shutdown.TEARDOWN_TIMEOUT_S with exit 0 and every
+    message kept."""
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.serialization import deserialize_message
 
