@@ -452,16 +452,14 @@ def pair_distance_bounds(x, pair_node, pair_tri, triangles):
         for d in range(3):
             g = max(g, min(x[a, d], min(x[b, d], x[c, d])) - x[i, d],
                     x[i, d] - max(x[a, d], max(x[b, d], x[c, d])))
-        e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, ok = face_frame(x, a, b, c)
+        ok, dist, _, _, _, e1x, e1y, e1z, e2x, e2y, e2z, _, _, _ = plane_foot(x, i, a, b, c)
         # The plane's normal is good to rounding only where the corner angle is not tiny
-        # (sin above 1e-3); a sliver keeps the box bound alone.
-        if ok:
-            cross2 = ((e1y * e2z - e1z * e2y) ** 2 + (e1z * e2x - e1x * e2z) ** 2
-                      + (e1x * e2y - e1y * e2x) ** 2)
-            if cross2 >= 1e-6 * (e1x * e1x + e1y * e1y + e1z * e1z) * (
-                    e2x * e2x + e2y * e2y + e2z * e2z):
-                g = max(g, abs((x[i, 0] - x[a, 0]) * nx + (x[i, 1] - x[a, 1]) * ny
-                               + (x[i, 2] - x[a, 2]) * nz))
+        # (sin^2 = 1 - cos^2 above 1e-6); a sliver keeps the box bound alone.
+        d00 = e1x * e1x + e1y * e1y + e1z * e1z
+        d11 = e2x * e2x + e2y * e2y + e2z * e2z
+        d01 = e1x * e2x + e1y * e2y + e1z * e2z
+        if ok and d00 * d11 - d01 * d01 >= 1e-6 * d00 * d11:
+            g = max(g, abs(dist))
         bound[p] = g
     return bound
 

@@ -58,6 +58,7 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
     # Per node, its squared move [m^2] from x_build at the step's start and end.
     move_start2 = np.zeros(x.shape[0])
     move_end2 = np.zeros(x.shape[0])
+    step_move2 = np.zeros(x.shape[0])   # per node, its squared move in the step
     moved2 = 0.0    # the largest squared move [m^2] of a free node since the list build
     need_build = scope != SCOPE_NONE
     # Rebuild once a node has moved (margin - thickness) / 2: until then no node and face
@@ -132,7 +133,7 @@ def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, sp
             stats[STAT_CROSSINGS] += count_crossings(x_start, x, free_nodes, triangles,
                                                      nbr_ptr, nbr_idx)
         if touched > 0 or base > 0:
-            largest = math.sqrt(_largest_move2(x, x_start, free_nodes))
+            largest = math.sqrt(_moves2(x, x_start, free_nodes, step_move2))
         steps += 1
         if not math.isfinite(largest):
             break
@@ -180,15 +181,3 @@ def _set_reach(node_reach, move_a2, move_b2, nodes):
     for n in range(nodes.shape[0]):
         i = nodes[n]
         node_reach[i] = math.sqrt(max(move_a2[i], move_b2[i])) + NEAR_SKIN_M
-
-
-@njit(cache=True)
-def _largest_move2(x, x_ref, nodes):
-    """The largest squared distance [m^2] of ``nodes`` from ``x_ref``."""
-    largest2 = 0.0
-    for n in range(nodes.shape[0]):
-        i = nodes[n]
-        d2 = ((x[i, 0] - x_ref[i, 0]) ** 2 + (x[i, 1] - x_ref[i, 1]) ** 2
-              + (x[i, 2] - x_ref[i, 2]) ** 2)
-        largest2 = max(largest2, d2)
-    return largest2
