@@ -29,6 +29,9 @@
     # Bloom shape (not in the paper; read-only)
     bloom_outer_contraction: 0.12
     bloom_profile_exponent: 1.0
+    # Natural variation (not in the paper; read-only): rest lengths x (1 + variation u), u in [-1, 1]
+    variation: 0.02
+    seed: 0
     # Wilting: gammas change while running, the schedule on ~/reset
     gamma_inner: 0.7
     gamma_outer: 0.05

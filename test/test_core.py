@@ -448,20 +448,59 @@ def test_grid_broad_phase_stays_small_when_a_node_is_flung_far_away():
     assert grid and all(node != far for node, _ in grid)
 
 
-def test_the_bloom_is_five_fold_symmetric_to_round_off():
-    """The flower's bloom (its state at t = 0) turned by 72 deg about the flower axis lands
-    every node on another node to round-off, and that map takes each pillar tip to another
-    pillar's: a symmetric start, whose symmetry the fade then breaks (msg_docs/measurements.md,
-    "Why the path is a lottery")."""
+def _turned_bloom(variation):
+    """(the bloom [N, 3] m, its 72 deg turn's nearest-node distances [m] and images)."""
     from scipy.spatial import cKDTree
-    model = build_model(SimConfig(scene='flower'))
+    model = build_model(SimConfig(scene='flower', variation=variation))
     x = model.bloom_positions
     angle = 2.0 * math.pi / 5
     turn = np.array([[math.cos(angle), -math.sin(angle), 0.0],
                      [math.sin(angle), math.cos(angle), 0.0], [0.0, 0.0, 1.0]])
     distance, image = cKDTree(x).query(x @ turn.T)
+    return model, distance, image
+
+
+def test_the_bloom_without_variation_is_five_fold_symmetric_to_round_off():
+    """With variation 0 the flower's bloom (its state at t = 0) turned by 72 deg about the
+    flower axis lands every node on another node to round-off, and that map takes each
+    pillar tip to another pillar's: a symmetric start, whose symmetry the fade then breaks
+    by round-off alone (msg_docs/limits.md)."""
+    model, distance, image = _turned_bloom(0.0)
+    x = model.bloom_positions
     assert distance.max() < 1e-12
     assert np.array_equal(np.sort(image), np.arange(x.shape[0]))      # a permutation
     tips = model.pillar_tip_nodes
     assert set(image[tips].tolist()) == set(tips.tolist())
     assert np.all(image[tips] != tips)
+
+
+def test_natural_variation_breaks_the_symmetry_by_far_more_than_round_off():
+    """At the default variation (2 %) the 72 deg turn of the bloom misses the nearest node
+    by micrometres, not round-off: the seed picks the branch, yet the bloom stays the
+    same flower (no node off by more than a millimetre)."""
+    _, distance, _ = _turned_bloom(0.02)
+    assert 1e-6 < distance.max() < 1e-3
+
+
+def test_a_seed_names_one_flower_and_two_seeds_two():
+    """The same seed gives a bit-identical bloom; another seed a different one; variation 0
+    gives the symmetric bloom whatever the seed."""
+    def bloom(**kw):
+        return build_model(SimConfig(scene='flower', **kw)).bloom_positions
+    a, b = bloom(seed=3), bloom(seed=3)
+    assert np.array_equal(a, b)
+    assert np.abs(bloom(seed=4) - a).max() > 1e-6
+    assert np.array_equal(bloom(variation=0.0, seed=3), bloom(variation=0.0, seed=9))
+
+
+def test_rest_length_factors_are_seeded_uniform_in_the_stated_band():
+    """Factors lie in [1 - v, 1 + v], fill it (mean 1, spread v / sqrt 3), repeat per seed,
+    and an amplitude outside [0, MAX_VARIATION] is refused with its name."""
+    from asagao_ros.core.variation import MAX_VARIATION, rest_length_factors
+    f = rest_length_factors(20000, 0.05, 7)
+    assert f.min() >= 0.95 and f.max() <= 1.05
+    assert abs(f.mean() - 1.0) < 2e-3 and abs(f.std() - 0.05 / math.sqrt(3)) < 2e-3
+    assert np.array_equal(f, rest_length_factors(20000, 0.05, 7))
+    assert np.all(rest_length_factors(10, 0.0, 7) == 1.0)
+    with pytest.raises(ValueError, match='variation'):
+        rest_length_factors(10, MAX_VARIATION * 1.5, 0)

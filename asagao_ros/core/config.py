@@ -11,6 +11,7 @@ import numpy as np
 from . import topology as topo
 from .opening import START_STATES
 from .relaxation import SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST
+from .variation import MAX_VARIATION
 
 SCENES = ('pillar', 'flower')
 # How a long step reaches rest: Newton on springs, gravity, contact barrier and cell
@@ -47,6 +48,10 @@ class SimConfig:
     k_membrane_diagonal: float = 3.0
     bloom_outer_contraction: float = 0.12   # not in the paper: sets the funnel's opening
     bloom_profile_exponent: float = 1.0
+    # Natural variation (:mod:`.variation`): bloom rest lengths times 1 + variation u,
+    # u uniform in [-1, 1] per spring, drawn from ``seed``. Not in the paper.
+    variation: float = 0.02
+    seed: int = 0
     gamma_inner: float = 0.7
     gamma_outer: float = 0.05
     fade_duration_h: float = 5.0        # t in f(t) is hours / fade_duration_h
@@ -129,6 +134,10 @@ def validate_config(cfg):
             raise ValueError(f'{name} must be in [0, {0.95 if name != "between_weight" else 1.0}], got {value!r}')
     if not 0.0 <= cfg.bloom_outer_contraction < 0.5:
         raise ValueError(f'bloom_outer_contraction must be in [0, 0.5), got {cfg.bloom_outer_contraction!r}')
+    if not 0.0 <= cfg.variation <= MAX_VARIATION:
+        raise ValueError(f'variation must be in [0, {MAX_VARIATION}], got {cfg.variation!r}')
+    if not 0 <= cfg.seed < 2**31:
+        raise ValueError(f'seed must be in [0, 2^31), got {cfg.seed!r}')
     if cfg.decay_rate_a >= 0:
         raise ValueError(f'decay_rate_a must be < 0, got {cfg.decay_rate_a!r}')
     if cfg.gravity_mps2 < 0:

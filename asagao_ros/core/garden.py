@@ -51,9 +51,12 @@ class Garden:
         self.config = cfg
         self.base_positions = base
         self.marker_id_base = int(marker_id_base)
+        # Each flower its own seed (seed + k), so no two are the same plant; without
+        # variation they are one flower, so they share one model.
         first = Simulation(cfg)
-        self.flowers = [first] + [Simulation(cfg, model=first.model)
-                                  for _ in range(base.shape[0] - 1)]
+        self.flowers = [first] + [
+            Simulation(flower_config(cfg, k)) if cfg.variation else Simulation(cfg, model=first.model)
+            for k in range(1, base.shape[0])]
         centre, radius = bounding_sphere(first.bloom_positions)
         self._sphere_centre_local = centre
         self._sphere_radius = radius
@@ -148,6 +151,12 @@ class Garden:
     def penetrations(self):
         """Per flower: nodes inside the petal material (the core's static check)."""
         return [flower.penetrations() for flower in self.flowers]
+
+
+def flower_config(config, k):
+    """The configuration of a garden's flower ``k``: ``config`` with seed ``seed + k``
+    (wrapped into [0, 2^31)), its own natural variation."""
+    return config.replace(seed=(config.seed + k) % 2**31)
 
 
 def spacing_m(config=None):

@@ -29,6 +29,7 @@ from .config import spring_constants, validate_config
 from .kernels import integrator_coefficients
 from .relaxation import SCOPE_NONE, relax
 from .stability import largest_stiffness_eigenvalue, stable_tau
+from .variation import rest_length_factors
 
 # The bent pillar of the bloom is relaxed far tighter than a fade's delta_x: the
 # integrator creeps along the pillar's slow bending mode, and stopping at 1e-6 m per step
@@ -224,6 +225,9 @@ def _build_bloom(parts, cfg):
                                      outer_contraction=cfg.bloom_outer_contraction,
                                      profile_exponent=cfg.bloom_profile_exponent)
         rest[pillar_springs] = up_len[pillar_springs] * factors
+    # The seeded imperfection (variation.py) goes in before the bloom settles, so the
+    # perturbed flower starts at rest; for variation 0 every factor is exactly 1.0.
+    rest = rest * rest_length_factors(t.spring_count, cfg.variation, cfg.seed)
     fixed = t.node_section <= D // 2 if cfg.fix_lower_half else t.node_section == 0
     tau_max_s = check_tau(parts, x, rest * limit_factors(t, cfg), ~fixed, cfg.tau_s,
                           'this scene over the whole fade')

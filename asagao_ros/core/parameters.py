@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from .clock import DEFAULT_PLANT_HOURS_PER_SECOND
 from .opening import START_STATES
 from .config import COLLISION_SCOPES, SCENES, SOLVERS, SimConfig
+from .variation import MAX_VARIATION
 
 DOUBLE, INTEGER, BOOL, STRING, DOUBLE_ARRAY = 'double', 'integer', 'bool', 'string', 'double[]'
 STARTUP, RESET, LIVE = 'startup', 'reset', 'live'
@@ -151,6 +152,13 @@ PARAMETERS = (
     _cfg('bloom_profile_exponent', '',
          'Exponent p of the bloom contraction profile (section / D) ** p along the pillar',
          STARTUP, (0.1, 10.0, 0.0)),
+    _cfg('variation', '',
+         'Natural variation: every bloom rest length times 1 + variation u, u uniform in '
+         '[-1, 1] per spring from seed, so the seed (not round-off) picks how the symmetric '
+         'bloom buckles; 0 = the exact five-fold symmetric flower', STARTUP,
+         (0.0, MAX_VARIATION, 0.0)),
+    _cfg('seed', '', 'Seed of the natural variation: one seed, one flower (bit-identical '
+         'runs); a garden gives flower k the seed + k', STARTUP, (0, 2**31 - 1, 1)),
     # --- wilting (live gammas, reset schedule) ---------------------------------------
     _cfg('gamma_inner', '',
          'Limit contraction gamma_i of the inner layer: rest lengths tend to 1 - gamma_i',
