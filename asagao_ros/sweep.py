@@ -52,13 +52,17 @@ import numpy as np
 CORE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'core')
 # The physics a dynamics fade depends on (not the Newton or L-BFGS solver, not the node):
 # what a reference fade (bench/reference.py) is keyed on.
-PHYSICS_SOURCES = ('topology.py', 'bloom.py', 'wilt.py', 'kernels.py', 'collision.py',
-                   'relaxation.py', 'config.py', 'model.py', 'state.py', 'simulation.py',
-                   'stability.py')
+PHYSICS_SOURCES = ('topology.py', 'bloom.py', 'variation.py', 'wilt.py', 'kernels.py',
+                   'collision.py', 'relaxation.py', 'config.py', 'model.py', 'state.py',
+                   'simulation.py', 'stability.py')
+# Core files no fade of a sweep runs (the live node's pacing, the warm-up, the garden, the
+# shape descriptors read off stored positions afterwards): left out of the core digest, so
+# an edit there keeps every cached fade.
+NOT_IN_A_FADE = ('descriptors.py', 'player.py', 'warmup.py', 'garden.py')
 DIGEST_KINDS = ('core', 'physics')
 # What run_task records, in the key: raised whenever _one_fade records something else, so
 # that an edit elsewhere in this module (progress, executor) keeps the cache valid.
-RESULT_VERSION = 2
+RESULT_VERSION = 3
 # A task's wall times are its stepping only; the first task in a process would also pay
 # for loading (or compiling) the kernels, so each process warms up a solver's kernels
 # once, before its first fade with that solver.
@@ -86,9 +90,10 @@ def _digest(paths):
 
 
 def core_digest():
-    """sha1 (12 hex digits) of every source file of ``asagao_ros/core``: what a fade's
-    result depends on (solvers included)."""
-    names = sorted(n for n in os.listdir(CORE_DIR) if n.endswith('.py'))
+    """sha1 (12 hex digits) of every source file of ``asagao_ros/core`` a fade runs (all
+    but :data:`NOT_IN_A_FADE`): what a fade's result depends on (solvers included)."""
+    names = sorted(n for n in os.listdir(CORE_DIR)
+                   if n.endswith('.py') and n not in NOT_IN_A_FADE)
     return _digest([os.path.join(CORE_DIR, n) for n in names])
 
 
@@ -200,7 +205,7 @@ def _one_fade(task, record):
     sim = Simulation(task.config)
     steps = {name: [] for name in (
         'hours', 'short_steps', 'settled', 'hit_cap', 'contacts', 'wall_s', 'cpu_s',
-        'residual_n',
+        'residual_n', 'energy_j',
         'equilibrium_residual_n', 'self_intersections', 'inverted_cells', 'penetrations',
         'tip_radius_m', 'tip_height_m', 'tip_curl_deg', 'flower_radius_m', 'curls_deg',
         'positions')}
@@ -223,6 +228,7 @@ def _one_fade(task, record):
         steps['wall_s'].append(wall)
         steps['cpu_s'].append(cpu)
         steps['residual_n'].append(report.residual_n)
+        steps['energy_j'].append(sim.energy())
         steps['equilibrium_residual_n'].append(
             quasistatic.equilibrium_residual(sim.model, sim.state) if task.equilibrium_residual else math.nan)
         steps['self_intersections'].append(sim.self_intersections())
@@ -240,7 +246,8 @@ def run_task(task, expected_digest=None):
 
     Per long step (arrays of K): ``hours``, ``short_steps``, ``settled``, ``hit_cap``,
     ``contacts``, ``wall_s`` [s], ``cpu_s`` [s] (this process's CPU time: on a shared
-    machine the cost of the step itself), ``residual_n`` [N] (the solver's), and after it the
+    machine the cost of the step itself), ``residual_n`` [N] (the solver's), ``energy_j``
+    [J] (elastic plus gravitational, :meth:`Simulation.energy`), and after it the
     exact audits ``self_intersections``, ``inverted_cells``, ``penetrations``, the tip
     metrics ``tip_radius_m``, ``tip_height_m``, ``tip_curl_deg``, ``flower_radius_m``,
     ``curls_deg`` [K, pillars], ``positions`` [K, N, 3] m and ``equilibrium_residual_n``
