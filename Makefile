@@ -66,7 +66,6 @@ bench: venv
 	$(PY) bench/marker_wire.py
 	$(PY) bench/startup.py
 	$(PY) bench/render.py
-	$(PY) bench/solver_ratio.py --scene pillar
 	$(PY) bench/fig9.py
 	$(PY) bench/tradeoff.py
 	$(PY) bench/live.py

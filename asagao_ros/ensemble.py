@@ -50,11 +50,12 @@ def fade_hours(config, compare_hours=COMPARE_HOURS, end_h=None):
     return tuple(sorted(grid))
 
 
-def tasks(config, seeds, *, hours=None, repeats=1, repeat_below_s=math.inf, label=''):
-    """The sweep tasks of an ensemble: one :class:`asagao_ros.sweep.FadeTask` per seed."""
+def tasks(config, seeds, *, hours=None, label='', **task_kw):
+    """The sweep tasks of an ensemble: one :class:`asagao_ros.sweep.FadeTask` per seed of
+    ``seeds`` (``hours`` default :func:`fade_hours`; ``task_kw`` the task's other fields,
+    e.g. ``max_short_steps``, ``repeats``)."""
     hours = fade_hours(config) if hours is None else tuple(hours)
-    return [sweep.FadeTask(cfg, hours, repeats=repeats, repeat_below_s=repeat_below_s,
-                           label=f'{label} seed {cfg.seed}'.strip())
+    return [sweep.FadeTask(cfg, hours, label=f'{label} seed {cfg.seed}'.strip(), **task_kw)
             for cfg in seed_configs(config, seeds)]
 
 
@@ -77,15 +78,13 @@ def describe_results(config, results):
     return results
 
 
-def run(config, seeds, *, hours=None, repeats=1, repeat_below_s=math.inf, label='',
-        **sweep_kw):
+def run(config, seeds, *, hours=None, label='', task_kw=None, **sweep_kw):
     """Fade ``config`` for every seed of ``seeds`` (through :func:`asagao_ros.sweep.run`;
-    ``sweep_kw`` its executor and cache options) and return the results in seed order,
-    each with its ``descriptors`` per long step (:func:`describe_results`), and the
-    sweep's stats."""
-    results, stats = sweep.run(tasks(config, seeds, hours=hours, repeats=repeats,
-                                     repeat_below_s=repeat_below_s, label=label),
-                               **sweep_kw)
+    ``sweep_kw`` its executor and cache options, ``task_kw`` the tasks' fields) and return
+    the results in seed order, each with its ``descriptors`` per long step
+    (:func:`describe_results`), and the sweep's stats."""
+    results, stats = sweep.run(tasks(config, seeds, hours=hours, label=label,
+                                     **(task_kw or {})), **sweep_kw)
     return describe_results(config, results), stats
 
 

@@ -131,7 +131,7 @@ class FadeTask:
     ``max_short_steps`` caps the short steps (or solver iterations) of each long step
     (None: the configuration's). ``equilibrium_residual`` also records the largest
     residual force of springs, gravity and resting contacts after each long step [N]
-    (:func:`asagao_ros.core.quasistatic.equilibrium_residual`). ``repeats``: the fade
+    (:func:`asagao_ros.core.simulation.equilibrium_residual`). ``repeats``: the fade
     is timed this many times (a fresh Simulation each), but only while one fade takes
     under ``repeat_below_s`` [s]; every repeat must end bit-identical to the first.
     ``digest_kind`` names the sources the result depends on. ``label`` is for the
@@ -185,7 +185,6 @@ def _warm_up(solver, residual):
     residual if ``residual``), once per process, untimed."""
     if (solver, residual) in _WARM:
         return
-    from asagao_ros.core import quasistatic
     from asagao_ros.core.simulation import SimConfig, Simulation
     sim = Simulation(SimConfig(scene='pillar', solver=solver, max_short_steps=20))
     sim.long_step()
@@ -193,14 +192,13 @@ def _warm_up(solver, residual):
     sim.inverted_cells()
     sim.penetrations()
     if residual:
-        quasistatic.equilibrium_residual(sim.model, sim.state)
+        sim.equilibrium_residual()
     _WARM.add((solver, residual))
 
 
 def _one_fade(task, record):
     """Fade once; returns ((per-step record, bloom) or None, final positions [N, 3] m,
     total and slowest long step's wall time [s])."""
-    from asagao_ros.core import quasistatic
     from asagao_ros.core.simulation import Simulation
     sim = Simulation(task.config)
     steps = {name: [] for name in (
@@ -230,7 +228,7 @@ def _one_fade(task, record):
         steps['residual_n'].append(report.residual_n)
         steps['energy_j'].append(sim.energy())
         steps['equilibrium_residual_n'].append(
-            quasistatic.equilibrium_residual(sim.model, sim.state) if task.equilibrium_residual else math.nan)
+            sim.equilibrium_residual() if task.equilibrium_residual else math.nan)
         steps['self_intersections'].append(sim.self_intersections())
         steps['inverted_cells'].append(sim.inverted_cells())
         steps['penetrations'].append(sim.penetrations())

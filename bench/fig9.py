@@ -35,7 +35,7 @@ def fade(gamma_inner, solver):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--solver', default='newton',
-                        choices=('newton', 'dynamics', 'quasistatic'))
+                        choices=('newton', 'dynamics'))
     parser.add_argument('--output', default=DEFAULT_OUTPUT)
     args = parser.parse_args(argv)
     import matplotlib

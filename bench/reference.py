@@ -18,7 +18,7 @@ reference: the flower is multistable, so the solver's path picks its rest state)
 
 Error of a run against the reference, per long step: RMS and largest node distance [mm],
 tip curl difference [deg] (largest over the pillars) and the run's largest residual force
-[N] (springs, gravity and resting contacts; :func:`quasistatic.equilibrium_residual`). Runs
+[N] (springs, gravity and resting contacts; :func:`asagao_ros.core.simulation.equilibrium_residual`). Runs
 at another resolution D are compared at the nodes of the common cross-sections.
 """
 import argparse
@@ -30,7 +30,6 @@ import numpy as np
 import _common  # noqa: F401  (puts the repository on sys.path)
 
 from asagao_ros import sweep  # noqa: E402
-from asagao_ros.core import quasistatic  # noqa: E402
 from asagao_ros.core.simulation import SimConfig  # noqa: E402
 
 CACHE_DIR = os.path.join(_common.BENCH, '.cache')
@@ -147,7 +146,7 @@ def step_error(sim, reference, k, nodes=None):
     d = np.linalg.norm(sim.positions[run_idx] - reference['positions'][k][ref_idx], axis=1)
     curl = float(np.max(np.abs(sim.pillar_curls_deg() - reference['curls_deg'][k])))
     return {'rms_mm': float(np.sqrt(np.mean(d ** 2)) * 1e3), 'max_mm': float(d.max() * 1e3),
-            'curl_deg': curl, 'residual_n': quasistatic.equilibrium_residual(sim.model, sim.state)}
+            'curl_deg': curl, 'residual_n': sim.equilibrium_residual()}
 
 
 def main(argv=None):

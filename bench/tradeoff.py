@@ -1,29 +1,32 @@
-"""Speed against accuracy: every speed knob of the core, measured on the pillar and the
-flower against one reference, as a table and a plot.
+"""Speed against accuracy: every speed knob of the core, measured on the pillar node by
+node and on the flower as distributions over seeds, as a table and a plot.
 
     python bench/tradeoff.py [--quick [--write]] [--repeats 3] [--json] [--no-write]
-                             [--workers N | --scheduler tcp://HOST:PORT]
+                             [--scenes pillar,flower] [--workers N | --scheduler tcp://HOST:PORT]
 
-Each setting fades the scene (gamma_i 0.7, gamma_o 0.05) from the bloom for the plant time
-(5 h; ``--quick``: the pillar to 1.5 h and the flower's first long step) and is compared,
-long step by long step, with the reference of :mod:`bench.reference` (the rest state of
-every long step to a 1e-9 N residual, cached under ``bench/.cache``): RMS and largest node distance
-[mm], tip curl difference [deg], the largest residual force [N], the worst over the fade.
-Wall time is the stepping only (not the bloom, not the error measure), the median of
-``--repeats`` runs for settings that take under 20 s (one run otherwise), after a warm-up
-that compiles the kernels. Knobs: the solver (newton / dynamics / quasi-static), tau, delta_x, the
-residual tolerance, resolution D, collision scope (none / tips_first / all), the paper's
-axis window against the grid, the fixed lower half, and the presets of ``params/``.
-Scene costs: a garden of N flowers and resolution D, per long step.
+The pillar (no symmetry, variation 0) converges: each setting fades it (gamma_i 0.7,
+gamma_o 0.05) from the bloom for 5 h (``--quick``: 1.5 h) and is compared, long step by
+long step, with the reference of :mod:`reference` (the rest state of every long step to a
+1e-9 N residual, cached under ``bench/.cache``): RMS and largest node distance [mm], tip
+curl difference [deg], the largest residual force [N], the worst over the fade. Wall
+time is the stepping only, the median of ``--repeats`` runs for settings under 5 s.
 
-The fades (references and settings) run through :mod:`asagao_ros.sweep`: a LocalCluster
-with one worker per core by default (each setting timed in one single-threaded worker;
-``--workers 1`` times them serially as before), cached by content, so a rerun only fades
-what changed. The scene costs are timed here, serially.
+The whole flower buckles from its symmetric saddle, so each of its settings is an
+ensemble over seeds of the natural variation, compared with a reference ensemble as
+distributions of the shape descriptors, against the noise floor of two reference
+ensembles (:mod:`flower_ensembles`; ``--quick``: 4 seeds to 1 h). Knobs: the solver
+(newton / dynamics), the residual tolerance, the long step, tau, delta_x, resolution D,
+collision scope (none / tips_first / all), the paper's axis window against the grid, the
+fixed lower half (pillar), and the presets of ``params/``. Scene costs: a garden of N
+flowers and resolution D, per long step.
 
-Writes ``msg_docs/tradeoff.md`` (the table) and ``msg_docs/img/tradeoff.png`` (wall time
-against RMS error, one labelled point per setting) unless ``--no-write``; a ``--quick`` run
-writes them into ``build/bench-quick/`` instead, unless ``--write``.
+Every fade runs through :mod:`asagao_ros.sweep`: a LocalCluster with one worker per core
+by default (each fade timed in one single-threaded worker), cached by content, so a rerun
+only fades what changed. The scene costs are timed here, serially.
+
+Writes ``msg_docs/tradeoff.md`` (the tables) and ``msg_docs/img/tradeoff.png`` unless
+``--no-write``; a ``--quick`` run writes them into ``build/bench-quick/`` instead, unless
+``--write``.
 """
 import argparse
 import dataclasses
@@ -37,10 +40,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import _common
+import flower_ensembles
 import reference
 
 from asagao_ros import sweep  # noqa: E402
-from asagao_ros.core import quasistatic  # noqa: E402
 from asagao_ros.core.simulation import SimConfig, Simulation  # noqa: E402
 
 REPO = _common.REPO
@@ -66,13 +69,6 @@ class Setting:
         return self.overrides.get('solver', 'dynamics')
 
 
-def qs(scene, label, residual_n, max_iterations=5000, **overrides):
-    """A quasi-static setting: residual_n [N] per long step, at most max_iterations."""
-    return Setting(scene, label, 'solver',
-                   dict(solver='quasistatic', residual_tolerance_n=residual_n,
-                        max_short_steps=max_iterations, **overrides))
-
-
 def newton(scene, label, residual_n):
     """A rest-state setting (the default solver): a long step ends below residual_n [N]."""
     return Setting(scene, label, 'tolerance',
@@ -90,7 +86,7 @@ def settings(quick):
     paper's dynamics, every row changing one knob from its defaults (tau 0.4 ms,
     delta_x 1e-6 m, D 20, collision 'all' on the grid, lower half fixed)."""
     rows = []
-    for scene in ('pillar', 'flower'):
+    for scene in ('pillar',):
         s = scene
         default = SimConfig().residual_tolerance_n
         rows.append(newton(s, f'newton {_tolerance(default)} N (default)', default))
@@ -100,11 +96,7 @@ def settings(quick):
             Setting(s, 'dynamics (defaults)', 'baseline'),
             Setting(s, 'delta_x 1e-5 m', 'delta_x', dict(delta_x_m=1e-5)),
             Setting(s, 'delta_x 1e-7 m', 'delta_x', dict(delta_x_m=1e-7, max_short_steps=40000)),
-            qs(s, 'quasi-static 1e-4 N', 1e-4, 1000),
-            qs(s, 'quasi-static 1e-6 N', 1e-6, 3000),
         ]
-        if scene == 'pillar' or quick:
-            rows.append(qs(s, 'quasi-static 1e-8 N', 1e-8, 8000))
         if quick:
             continue
         rows += [
@@ -122,8 +114,6 @@ def settings(quick):
                      Setting(s, 'delta_x 1e-8 m', 'delta_x',
                              dict(delta_x_m=1e-8, max_short_steps=200000)),
                      Setting(s, 'D 40', 'resolution', dict(sections=40))]
-    for name in PRESETS:
-        rows.append(preset_setting(name))
     return rows
 
 
@@ -142,8 +132,9 @@ def preset_setting(name):
 
 def base_config(scene):
     # The sweep measures the paper's dynamics and its knobs: named, not the SimConfig
-    # default (which becomes the Newton rest state).
-    return SimConfig(scene=scene, solver='dynamics')
+    # default (which becomes the Newton rest state). The pillar has no symmetry for a
+    # natural variation to break (params/pillar.yaml): it converges node by node.
+    return SimConfig(scene=scene, solver='dynamics', variation=0.0)
 
 
 def setting_task(setting, end_h, repeats):
@@ -219,11 +210,9 @@ def warm_up():
     for scene in ('pillar',):
         sim = Simulation(base_config(scene))
         sim.long_step(max_short_steps=50)
-        quasistatic.long_step(sim.model, sim.state, residual_n=1e-3, max_iterations=20)
         sim = Simulation(base_config(scene).replace(collision_scope='tips_first',
                                                     axis_window=True))
         sim.long_step(max_short_steps=50)
-        quasistatic.long_step(sim.model, sim.state, residual_n=1e-3, max_iterations=20)
 
 
 def _fmt(value, digits=3):
@@ -234,41 +223,44 @@ def _fmt(value, digits=3):
     return f'{value:.{digits}g}'
 
 
-def markdown(results, costs, meta):
+def markdown(results, costs, meta, flower=()):
     lines = [
         '# Speed against accuracy',
         '',
         '<!-- generated by bench/tradeoff.py; do not edit -->',
         '',
         f"Generated by `python bench/tradeoff.py{' --quick' if meta['quick'] else ''}` "
-        f"({meta['date']}, {meta['cpu']}; 2 cores shared with other work, so times are "
-        'upper bounds). Every row fades the scene with gamma_i 0.7 and gamma_o 0.05 from '
-        f"the bloom to {meta['end_h']}: the rest-state solver (`newton`, the default) "
-        'at four force tolerances, then the paper\'s dynamics with one knob changed from '
-        'its defaults (tau 0.4 ms, delta_x 1e-6 m, D 20, collision `all` on the grid, '
-        'lower half fixed), then the presets of `params/`. '
-        'Error: against the reference (the rest state of every long step to a 1e-9 N '
-        'residual; `bench/reference.py`), the worst over the long steps of the RMS and the '
-        'largest node distance, the tip curl difference and the largest residual force '
-        '(newton: its own, springs, gravity, contact and cell barriers; the others: '
-        'springs, gravity, resting contacts). '
-        f'Time: the stepping only, the median of {meta["repeats"]} runs for rows under '
-        f'{REPEAT_BELOW_S:g} s, one run above (to bound the sweep time), each fade in one '
-        f'single-threaded process ({meta["where"]}; load average {meta["load_1min"]:.1f} '
-        'at the start); '
-        '`worst long step`: the slowest long step (the live node has 60 frames x 25 ms = '
-        '1.5 s of stepping per 0.5 h long step at its defaults). `steps`: Newton iterations, '
-        'short steps (dynamics) or L-BFGS iterations (quasi-static); `rest`: long steps '
-        'that settled (dynamics, by delta_x) or reached the residual (newton, quasi-static); '
-        '`pen`: nodes inside the petal at the end; `crossings`: the most exact '
-        'edge-through-triangle self-intersections of any long step; `inv`: the most '
-        'inverted cells of any long step.',
+        f"({meta['cpu']}; 2 cores shared with other work, so times are upper bounds; "
+        f"{meta['where']}; load average {meta['load_1min']:.1f} at the start). Every fade "
+        'has gamma_i 0.7 and gamma_o 0.05 from the bloom. Time: the stepping only (not '
+        'the bloom, not the measures), each fade in one single-threaded process.',
+        '',
+        'The pillar converges: each row is one fade, compared node by node with its '
+        'reference. The whole flower buckles from a symmetric saddle, so one fade is one '
+        'draw: each row is an ensemble over seeds of the natural variation, compared as '
+        'distributions of what a user sees with a reference ensemble, against the noise '
+        'floor of two reference ensembles.',
         '',
     ]
     for scene in meta['reference']:
+        lines += [f'## {scene}: node by node', '',
+                  f'The rest-state solver (`newton`, the default) at four force tolerances, '
+                  'then the paper\'s dynamics with one knob changed from its defaults (tau '
+                  '0.4 ms, delta_x 1e-6 m, D 20, collision `all` on the grid, lower half '
+                  f"fixed), to {meta['end_h']}. Error: against the reference (the rest state "
+                  'of every long step to a 1e-9 N residual; `bench/reference.py`), the worst '
+                  'over the long steps of the RMS and the largest node distance, the tip '
+                  'curl difference and the largest residual force (newton: its own, springs, '
+                  'gravity, contact and cell barriers; dynamics: springs, gravity, resting '
+                  f'contacts). The median of {meta["repeats"]} runs for rows under '
+                  f'{REPEAT_BELOW_S:g} s, one run above. `worst long step`: the slowest long '
+                  'step. `steps`: Newton iterations or short steps; `rest`: long steps that '
+                  'settled (dynamics, by delta_x) or reached the residual (newton); `pen`: '
+                  'nodes inside the petal at the end; `crossings`: the most exact '
+                  'edge-through-triangle self-intersections of any long step; `inv`: the '
+                  'most inverted cells of any long step.', '']
         ref = meta['reference'][scene]
-        lines += [f'## {scene}', '',
-                  f"Reference: {ref['short_steps']} Newton iterations in all; its residual "
+        lines += [f"Reference: {ref['short_steps']} Newton iterations in all; its residual "
                   f"per long step {', '.join(_fmt(r) for r in ref['residual_n'])} N.", '',
                   '| setting | solver | wall s | worst long step s | steps | rest | RMS mm '
                   '| max mm | curl deg | residual N | pen | crossings | inv |',
@@ -284,6 +276,8 @@ def markdown(results, costs, meta):
                 f"{_fmt(r['max_mm'])} | {_fmt(r['curl_deg'])} | {r['residual_n']:.1e} | "
                 f"{r['penetrations_end']} | {r['crossings_max']} | {r['inverted_max']} |")
         lines.append('')
+    if flower:
+        lines.append(flower_ensembles.markdown(flower, meta['quick']))
     lines += ['## Cost per scene', '',
               'One long step (the first, 0 to 0.5 h) with the defaults. A garden is N '
               'flowers, each its own `Simulation` sharing the one bloom; no contact is '
@@ -297,18 +291,19 @@ def markdown(results, costs, meta):
     return '\n'.join(lines)
 
 
-def plot(results, path):
+def plot(results, flower, quick, path):
+    """Wall time against error: the pillar node by node, the flower as distributions."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    scenes = [s for s in ('pillar', 'flower') if any(r['scene'] == s for r in results)]
-    fig, axes = plt.subplots(1, len(scenes), figsize=(6.5 * len(scenes), 5.5), squeeze=False)
-    for ax, scene in zip(axes[0], scenes):
-        rows = [r for r in results if r['scene'] == scene]
-        for r in rows:
-            marker = {'quasistatic': 's', 'newton': '^'}.get(r['solver'], 'o')
-            color = 'tab:red' if r['preset'] else {
-                'quasistatic': 'tab:green', 'newton': 'tab:purple'}.get(r['solver'], 'tab:blue')
+    panels = [s for s in ('pillar',) if any(r['scene'] == s for r in results)]
+    count = len(panels) + (1 if flower else 0)
+    fig, axes = plt.subplots(1, count, figsize=(6.5 * count, 5.5), squeeze=False)
+    for ax, scene in zip(axes[0], panels):
+        for r in (r for r in results if r['scene'] == scene):
+            marker = '^' if r['solver'] == 'newton' else 'o'
+            color = 'tab:red' if r['preset'] else (
+                'tab:purple' if r['solver'] == 'newton' else 'tab:blue')
             ax.scatter(max(r['wall_s'], 1e-3), max(r['rms_mm'], 1e-4), marker=marker,
                        color=color, zorder=3)
             ax.annotate(r['label'], (max(r['wall_s'], 1e-3), max(r['rms_mm'], 1e-4)),
@@ -317,9 +312,10 @@ def plot(results, path):
         ax.set_yscale('log')
         ax.set_xlabel('wall time of the fade [s]')
         ax.set_ylabel('worst RMS node distance to the reference [mm]')
-        ax.set_title(f'{scene}: triangles newton (rest state), circles dynamics, '
-                     'squares quasi-static, red presets', fontsize=9)
+        ax.set_title(f'{scene}: triangles newton (rest state), circles dynamics', fontsize=9)
         ax.grid(True, which='both', alpha=0.3)
+    if flower:
+        flower_ensembles.plot_panel(axes[0][-1], flower, quick)
     fig.tight_layout()
     os.makedirs(os.path.dirname(path), exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -346,22 +342,28 @@ def main(argv=None):
         end['flower'] = args.flower_hours
     options = sweep.options(args)
     options['progress'] = options['progress'] and not args.json
-    rows = [s for s in settings(args.quick) if s.scene in scenes
-            and not (args.quick and s.preset)]
+    rows = [s for s in settings(args.quick) if s.scene in scenes]
+    flower_rows = flower_ensembles.settings(args.quick, preset_setting) \
+        if 'flower' in scenes else []
     with sweep.executor_from(args) as executor:
         ref_options = dict(options)
         ref_options.pop('cache_dir')    # references live in bench/.cache
+        node_scenes = [s for s in scenes if s != 'flower']
         ref_list = reference.load_or_compute_many(
-            [base_config(s) for s in scenes], end_h=[end[s] for s in scenes],
-            executor=executor, **ref_options)
+            [base_config(s) for s in node_scenes], end_h=[end[s] for s in node_scenes],
+            executor=executor, **ref_options) if node_scenes else []
         # A preset equal to a row of the sweep is that row: one task, measured once.
         fades, stats = sweep.run([setting_task(r, end[r.scene], args.repeats) for r in rows],
                                  executor=executor, prefix='tradeoff', **options)
+        ensembles, ens_stats = flower_ensembles.run(flower_rows, args.quick, executor,
+                                                    options) if flower_rows else ({}, None)
     where = f'{stats.where}, {stats.workers} worker' + ('s' if stats.workers > 1 else '')
-    if stats.cached:
-        where += f'; {stats.cached} of {stats.tasks} fades timed by an earlier run (cache)'
+    cached = stats.cached + (ens_stats.cached if ens_stats else 0)
+    total = stats.tasks + (ens_stats.tasks if ens_stats else 0)
+    if cached:
+        where += f'; {cached} of {total} fades timed by an earlier run (cache)'
     refs, meta_ref = {}, {}
-    for scene, ref in zip(scenes, ref_list):
+    for scene, ref in zip(node_scenes, ref_list):
         refs[scene] = (Simulation(base_config(scene)), ref)
         meta_ref[scene] = {'short_steps': int(np.sum(ref['short_steps'])),
                            'residual_n': [float(r) for r in ref['residual_n']]}
@@ -376,6 +378,12 @@ def main(argv=None):
                   f"rest {r['converged']}/{r['long_steps']}  pen {r['penetrations_end']}  "
                   f"crossings {r['crossings_max']}  inv {r['inverted_max']}",
                   flush=True)
+    flower = flower_ensembles.analyse(flower_rows, ensembles, args.quick) if flower_rows else []
+    if not args.json:
+        for r in flower:
+            print(f"flower {r['label']:36s} {r['seeds']:3d} seeds  {r['wall_s']:8.3f} s  "
+                  f"min q {r['min_q']:.2g}  crossings {r['crossings_max']}  "
+                  f"inv {r['inverted_max']}  {flower_ensembles.verdict(r)}", flush=True)
     if 'flower' in scenes:
         warm_up()
         costs = scene_costs(args.quick)
@@ -390,16 +398,17 @@ def main(argv=None):
         table = _common.output_path(TABLE_NAME, quick=args.quick, write=args.write)
         os.makedirs(os.path.dirname(table), exist_ok=True)
         with open(table, 'w', encoding='utf-8') as f:
-            f.write(markdown(results, costs, meta))
-        plot(results, _common.output_path(PLOT_NAME, quick=args.quick, write=args.write))
+            f.write(markdown(results, costs, meta, flower))
+        plot(results, flower, args.quick,
+             _common.output_path(PLOT_NAME, quick=args.quick, write=args.write))
         meta['written'] = [os.path.relpath(table, REPO)]
         if not args.json:
             print(f'wrote {os.path.relpath(table, REPO)} and its plot', file=sys.stderr)
     if args.json:
         for r in results:
             r.pop('per_step')
-        print(json.dumps({'results': results, 'scene_costs': costs, 'meta': meta},
-                         indent=1))
+        print(json.dumps({'results': results, 'flower': flower, 'scene_costs': costs,
+                          'meta': meta}, indent=1, default=float))
     else:
         for c in costs:
             print(f"{c['scene']:14s} {c['nodes']:5d} nodes  {c['wall_s']:7.3f} s")

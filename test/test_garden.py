@@ -69,7 +69,7 @@ def test_fixed_parts_are_never_stepped():
     fixed = garden.flowers[0].fixed_mask
     before = [f.positions[fixed].copy() for f in garden.flowers]
     garden.long_step()
-    garden.long_step(solver='quasistatic', residual_n=1e-4, max_iterations=200)
+    garden.long_step(max_short_steps=200)
     for flower, x in zip(garden.flowers, before):
         assert np.array_equal(flower.positions[fixed], x)
     assert garden.free_node_count < garden.node_count
@@ -81,4 +81,4 @@ def test_bad_layouts_and_solvers_are_refused(config):
     with pytest.raises(ValueError, match='finite'):
         Garden(config, [(0.0, float('nan'), 0.0)])
     with pytest.raises(ValueError, match='solver'):
-        Garden(config, SPACED[:1]).long_step(solver='newton')
+        Garden(config.replace(solver='lbfgs'), SPACED[:1])

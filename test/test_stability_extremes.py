@@ -13,7 +13,7 @@ step and the scene settled under gravity, hundreds of thousands of short steps).
 300 sets in CI time every relaxation is capped at ``SHORT_STEP_CAP`` short steps (the
 bloom, the settling and each long step alike), so an example is: build the pillar scene,
 check its tau bound, then two long steps of ``SHORT_STEP_CAP`` short steps each, the second
-after a mid-run change of gamma_inner, and the quasi-static solver for one more long step.
+after a mid-run change of gamma_inner.
 Instability of the exponential step shows within a few dozen steps (amplification > 1 per
 step), so the cap does not hide it. Blooms go to a temporary cache directory.
 
@@ -31,12 +31,7 @@ converged or not (``EXAMPLES // 10`` draws, about 15 s).
 Found by this test and left to the core (the assertion is limited to the contact model's
 domain, :func:`in_the_contact_models_domain`): the dynamics put nodes into the petal when
 a section is shorter than two contact thicknesses (D 100 or 200, or both gammas near 0.95)
-or when the rib cannot carry its own weight. The quasi-static solver never lets a node
-cross a face (audited), but the static check (node inside a cell it is not a corner of)
-can count a node in a cell the solver sheared around it, which the dynamics, taking
-smaller steps through the contacts, avoid: the solver's option ``keep_cells_oriented``
-forbids a cell's volume to change sign, and is off by default because the dynamics' own
-rest states turn membrane rim cells inside out.
+or when the rib cannot carry its own weight.
 """
 import inspect
 import math
@@ -48,7 +43,6 @@ from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
 from asagao_ros.core import parameters as table
-from asagao_ros.core import quasistatic
 from asagao_ros.core import model as model_module
 from asagao_ros.core.simulation import SimConfig, Simulation
 
@@ -166,13 +160,6 @@ def test_every_parameter_set_runs_finite_and_penetration_free_or_is_refused(
     assert np.all(np.isfinite(sim.velocities))
     if in_the_contact_models_domain(cfg) and in_the_contact_models_domain(sim.config):
         assert sim.penetrations() == 0
-    # The quasi-static solver from there: finite, and no node crosses a face (the static
-    # penetration check can still count a node in a cell sheared around it, see the
-    # module's docstring).
-    report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-6,
-                                   max_iterations=SHORT_STEP_CAP, audit=True)
-    assert np.all(np.isfinite(sim.positions))
-    assert report.crossings == 0
 
 
 NEWTON_EXAMPLES = max(1, EXAMPLES // 10)
@@ -268,11 +255,6 @@ def test_gamma_zero_changes_nothing_with_either_solver():
         assert report.settled
     assert np.array_equal(sim.spring_rest, rest)
     assert np.max(np.abs(sim.positions - start)) < 1e-5
-    qs = Simulation(cfg)
-    quasistatic.long_step(qs.model, qs.state, residual_n=1e-6)
-    assert np.array_equal(qs.spring_rest, rest)
-    # The bloom is settled to about 1e-4 N: the solver polishes it by micrometres only.
-    assert np.max(np.abs(qs.positions - start)) < 1e-4
 
 
 def test_gamma_at_its_maximum_runs_finite_or_is_refused_by_the_tau_bound():
@@ -287,9 +269,6 @@ def test_gamma_at_its_maximum_runs_finite_or_is_refused_by_the_tau_bound():
         sim.long_step()
     assert np.all(np.isfinite(sim.positions))
     assert sim.penetrations() == 0
-    report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-6, max_iterations=20000)
-    assert np.all(np.isfinite(sim.positions))
-    assert report.crossings == 0 and sim.penetrations() == 0
 
 
 def test_tau_at_the_bound_runs_and_just_above_is_refused_naming_it():
@@ -336,32 +315,21 @@ def test_gamma_change_at_the_maximum_rate_rests_without_crossing_or_inverting(sc
 def test_gamma_change_at_the_maximum_rate_in_mid_run():
     """The fastest contraction the ranges allow (a = -100 over a 0.01 h fade, gamma from 0
     to 0.95 at once in mid-run): rest lengths stay continuous, the run stays finite and
-    penetration-free, by the dynamics and by the quasi-static solver."""
+    penetration-free."""
     low_a, _ = _range('decay_rate_a')
     low_fade, _ = _range('fade_duration_h')
     cfg = SimConfig(solver='dynamics', scene='pillar', gamma_inner=0.0, gamma_outer=0.0, decay_rate_a=low_a,
                     fade_duration_h=low_fade, long_step_h=low_fade, max_short_steps=20000)
     tau = _tau_stable_at_gamma_095(cfg)
-    for solver in ('dynamics', 'quasistatic'):
-        sim = Simulation(cfg.replace(tau_s=tau))
+    sim = Simulation(cfg.replace(tau_s=tau))
+    sim.long_step()
+    before = sim.spring_rest.copy()
+    sim.set_gammas(gamma_inner=0.95)
+    sim.long_step(hours=0.0)
+    assert np.allclose(sim.spring_rest, before, rtol=0, atol=1e-15)
+    for _ in range(3):
         sim.long_step()
-        before = sim.spring_rest.copy()
-        sim.set_gammas(gamma_inner=0.95)
-        sim.long_step(hours=0.0)
-        assert np.allclose(sim.spring_rest, before, rtol=0, atol=1e-15)
-        for _ in range(3):
-            if solver == 'dynamics':
-                sim.long_step()
-            else:
-                report = quasistatic.long_step(sim.model, sim.state, residual_n=1e-6,
-                                               max_iterations=20000, audit=True)
-                assert report.crossings == 0
-            assert np.all(np.isfinite(sim.positions))
-        fi, _, _ = sim.contraction()
-        assert fi == pytest.approx(0.05, abs=1e-6)  # 3 x (a t = -100): at the limit
-        if solver == 'dynamics':
-            assert sim.penetrations() == 0
-        else:
-            # No face crossed; the static check may still count a node in a cell that the
-            # solver sheared around it (see the module docstring; not hidden: at most 2).
-            assert sim.penetrations() <= 2
+        assert np.all(np.isfinite(sim.positions))
+    fi, _, _ = sim.contraction()
+    assert fi == pytest.approx(0.05, abs=1e-6)  # 3 x (a t = -100): at the limit
+    assert sim.penetrations() == 0

@@ -1,7 +1,7 @@
 """Independent audit of a petal state: surface self-intersections, inverted cells, curl.
 
 This is the oracle the tests and benchmarks judge the solver by, so it shares no code with
-the solver (nothing from collision.py, quasistatic.py or relaxation.py) and makes no
+the solver (nothing from collision.py, contact.py or relaxation.py) and makes no
 topology exclusions of its own beyond what geometry forces:
 
 - :func:`self_intersections` counts every (surface edge, surface triangle) pair that share

@@ -16,11 +16,10 @@ from .variation import MAX_VARIATION
 SCENES = ('pillar', 'flower')
 # How a long step reaches rest: Newton on springs, gravity, contact barrier and cell
 # volumes (the default, :mod:`asagao_ros.core.newton`: the rest state to a force
-# residual, no self-intersection, no inverted cell), the paper's short steps with its
+# residual, no self-intersection, no inverted cell), or the paper's short steps with its
 # node-face collision until the delta_x rule (``dynamics``, params/paper.yaml and the
-# fast / live presets: faster, but the curled petal passes through itself), or L-BFGS
-# on the paper's forces (:mod:`.quasistatic`).
-SOLVERS = ('dynamics', 'newton', 'quasistatic')
+# fast / live presets: faster, but the curled petal passes through itself).
+SOLVERS = ('dynamics', 'newton')
 COLLISION_SCOPES = {'none': SCOPE_NONE, 'tips_first': SCOPE_TIPS_FIRST, 'all': SCOPE_ALL}
 
 
@@ -71,8 +70,8 @@ class SimConfig:
     contact_stiffness: float = 300.0     # [N/m] of that push
     fix_lower_half: bool = True          # the paper's cut (2.5): the tube is not stepped
     audit_crossings: bool = False
-    solver: str = 'newton'               # 'dynamics': the paper's short steps; 'quasistatic': L-BFGS
-    # [N] the newton / quasistatic stopping rule. 1e-7: chosen where the flower's 5 h fade
+    solver: str = 'newton'               # 'dynamics': the paper's short steps
+    # [N] the newton stopping rule. 1e-7: chosen where the flower's 5 h fade
     # followed the 1e-9 N reference (7e-7 mm, 2026-12-16); the flower is multistable and
     # a tolerance can end on a neighbouring rest state (msg_docs/tradeoff.md, today's).
     residual_tolerance_n: float = 1e-7

@@ -19,7 +19,6 @@ import math
 
 import numpy as np
 
-from . import quasistatic
 from .model import build_model
 from .simulation import SimConfig, Simulation
 
@@ -117,27 +116,14 @@ class Garden:
         return pairs
 
     # ----- stepping -----------------------------------------------------------------
-    def long_step(self, hours=None, *, solver=None, max_short_steps=None,
-                  **quasistatic_options):
-        """Advance every flower by one long step (``hours`` [h], default the config's).
-
-        ``solver`` None (the configuration's ``solver``), 'dynamics' (the paper's short
-        steps, ``max_short_steps`` cap) or 'quasistatic' (:func:`quasistatic.long_step`,
-        options passed on). Returns the per-flower reports (also kept as
+    def long_step(self, hours=None, *, max_short_steps=None):
+        """Advance every flower by one long step (``hours`` [h], default the config's) with
+        the configuration's solver, at most ``max_short_steps`` short steps or iterations
+        each (default the config's). Returns the per-flower reports (also kept as
         ``last_reports``)."""
-        reports = []
-        for flower in self.flowers:
-            if solver is None:
-                reports.append(flower.long_step(hours, max_short_steps=max_short_steps))
-            elif solver == 'quasistatic':
-                reports.append(quasistatic.long_step(flower.model, flower.state, hours,
-                                                     **quasistatic_options))
-            elif solver == 'dynamics':
-                reports.append(flower.long_step(hours, max_short_steps=max_short_steps))
-            else:
-                raise ValueError(f"solver must be 'dynamics' or 'quasistatic', got {solver!r}")
-        self.last_reports = reports
-        return reports
+        self.last_reports = [flower.long_step(hours, max_short_steps=max_short_steps)
+                             for flower in self.flowers]
+        return self.last_reports
 
     def set_gammas(self, k, *, gamma_inner=None, gamma_outer=None):
         """Change flower ``k``'s contraction limits (see ``Simulation.set_gammas``)."""

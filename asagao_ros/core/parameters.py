@@ -193,15 +193,14 @@ PARAMETERS = (
          'less than this in one short step', LIVE, (1e-9, 1e-3, 0.0)),
     _cfg('long_step_h', 'h', 'Plant time of one long step, as advanced by ~/step', LIVE,
          (0.001, 10.0, 0.0)),
-    _cfg('max_short_steps', '', 'Most short steps (or newton / quasistatic iterations) of '
+    _cfg('max_short_steps', '', 'Most short steps (or newton iterations) of '
          'one long step: once plant time stops, the flower counts as settled after this '
          'many', LIVE, (1, 100000000, 1)),
     _cfg('solver', '', 'How a long step reaches rest: Newton on springs, gravity, the '
          'contact barrier and cell volumes until residual_tolerance_n (newton: no self-'
          'intersection, no inverted cell), the paper\'s short steps with its node-face '
-         'collision until delta_x_m (dynamics), or L-BFGS on the paper\'s forces '
-         '(quasistatic)', LIVE, choices=SOLVERS),
-    _cfg('residual_tolerance_n', 'N', 'Newton / quasistatic solvers: a long step is done when the '
+         'collision until delta_x_m (dynamics)', LIVE, choices=SOLVERS),
+    _cfg('residual_tolerance_n', 'N', 'Newton solver: a long step is done when the '
          'largest net force on a free node is below this', LIVE, (1e-12, 1.0, 0.0)),
     _cfg('barrier_distance_m', 'm', 'Newton solver: contact distance d_hat; surface vertex-'
          'triangle and edge-edge pairs closer than this push apart (log-barrier, IPC); '

@@ -4,7 +4,7 @@ A static :class:`~.model.Model` (:func:`~.model.build_model`), a changing
 :class:`~.state.State` (:func:`~.state.initial_state`) and solver functions over the two:
 :func:`step` advances plant time by one long step (0.5 h by default), contracts the rest
 lengths to f(t) and brings the scene to rest with the configured solver
-(:func:`newton_solve`, :func:`dynamics_relax`, :func:`quasistatic_solve`). With
+(:func:`newton_solve`, :func:`dynamics_relax`). With
 ``start='bud'`` plant time starts at the closed bud, ``-bloom_duration_h``, and the long
 steps before full bloom open it (:mod:`.opening`).
 
@@ -19,9 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import audit, newton, quasistatic
+from . import audit, newton
 from .config import (COLLISION_SCOPES, SOLVERS, SimConfig,  # noqa: F401 (re-exported)
                      validate_config)
+from .collision import build_candidate_pairs, contact_forces
 from .kernels import spring_energy, spring_forces
 from .model import (build_model, check_gammas, newton_options, relax_short_steps,
                     tau_bound_s)
@@ -68,7 +69,7 @@ def step(model, state, hours=None, *, max_short_steps=None):
     """Advance ``state``'s plant time by ``hours`` [h] (default :func:`default_long_step_h`),
     contract, and bring the scene to rest with the configured ``solver``: Newton until the
     largest net force is below ``residual_tolerance_n``, the paper's short steps until
-    every node moves less than ``delta_x_m``, or the quasi-static solve to the residual.
+    every node moves less than ``delta_x_m``.
     ``max_short_steps`` (default the config's) caps the short steps or solver iterations.
 
     Returns a :class:`LongStepReport`. A non-finite state raises FloatingPointError.
@@ -86,8 +87,6 @@ def step(model, state, hours=None, *, max_short_steps=None):
     if cfg.solver == 'newton':
         return newton_solve(model, state, max_iterations=max_short_steps,
                             continuing=dt == 0.0)
-    if cfg.solver == 'quasistatic':
-        return quasistatic_solve(model, state, max_iterations=max_short_steps)
     return dynamics_relax(model, state, max_short_steps=max_short_steps)
 
 
@@ -126,21 +125,31 @@ def newton_solve(model, state, *, max_iterations=None, residual_tolerance_n=None
         residual_n=report.residual_n, stalled=report.stalled, expansions=report.expansions)
 
 
-def quasistatic_solve(model, state, *, max_iterations=None):
-    """Solve the rest state at ``state``'s rest lengths by L-BFGS on the paper's forces
-    (:func:`quasistatic.solve_equilibrium`), warm-started from its positions, in one step
-    (the contraction is not split into substeps)."""
+def equilibrium_residual(model, state, *, contacts=True):
+    """Largest net force [N] on a free node at ``state.positions``, with the forces the
+    paper's short steps integrate: springs, gravity and (with ``contacts`` and collision
+    on) the resting-contact push of every face within the contact margin
+    (:func:`.collision.contact_forces`); a node on the base plane pushed into it feels
+    no net force down. The one residual measure of the benches, for either solver."""
     cfg = state.config
-    cap = cfg.max_short_steps if max_iterations is None else int(max_iterations)
-    report = quasistatic.solve_equilibrium(
-        model, state, residual_n=cfg.residual_tolerance_n, max_iterations=cap)
-    return LongStepReport(
-        hours=state.plant_time_h, short_steps=report.iterations, settled=report.converged,
-        hit_cap=not report.converged and report.iterations >= cap,
-        contacts=report.contacts, crossings=report.crossings,
-        base_contacts=report.base_contacts, last_move_m=report.last_move_m,
-        wall_s=report.wall_s, rebuilds=report.rebuilds, residual_n=report.residual_n,
-        stalled=report.stalled)
+    x, free = state.positions, state.moves.free_nodes
+    force = np.empty_like(x)
+    spring_forces(x, model.spring_i, model.spring_j, model.spring_k, state.spring_rest,
+                  model.gravity_force, force)
+    if contacts and cfg.collision_scope != 'none' and cfg.contact_stiffness > 0.0:
+        pn, pt = build_candidate_pairs(x, free, model.collision_triangles, model.nbr_ptr,
+                                       model.nbr_idx, cfg.contact_margin_m,
+                                       bool(cfg.axis_window))
+        if pn.shape[0]:
+            contact_forces(x, force, pn, pt, model.collision_triangles,
+                           cfg.contact_thickness_m, cfg.contact_stiffness)
+    f = force[free]
+    # The base plane's reaction: what pushes a node on it downward is held by the plane.
+    on_plane = (x[free, 2] <= cfg.contact_offset_m) & (f[:, 2] < 0.0)
+    f[on_plane, 2] = 0.0
+    if f.shape[0] == 0:
+        return 0.0
+    return float(np.sqrt(np.max(f[:, 0] * f[:, 0] + f[:, 1] * f[:, 1] + f[:, 2] * f[:, 2])))
 
 
 def dynamics_relax(model, state, *, max_short_steps=None, delta_x_m=None):
@@ -277,10 +286,6 @@ class Simulation:
                             residual_tolerance_n=residual_tolerance_n,
                             record_energy=record_energy, continuing=continuing)
 
-    def solve_rest(self, *, max_iterations=None):
-        """L-BFGS to the rest state at the current rest lengths (:func:`quasistatic_solve`)."""
-        return quasistatic_solve(self.model, self.state, max_iterations=max_iterations)
-
     def relax(self, *, max_short_steps=None, delta_x_m=None):
         """Short steps at the current rest lengths until stable or the cap
         (:func:`dynamics_relax`)."""
@@ -300,6 +305,11 @@ class Simulation:
         spring_forces(self.positions, self.spring_i, self.spring_j, self.spring_k,
                       self.spring_rest, self.gravity_force, force)
         return float(np.max(np.linalg.norm(force[self.free_nodes], axis=1)))
+
+    def equilibrium_residual(self, *, contacts=True):
+        """Largest net force [N] on a free node as the paper's integrator feels it
+        (:func:`equilibrium_residual`)."""
+        return equilibrium_residual(self.model, self.state, contacts=contacts)
 
     def self_intersections(self):
         """(edge, triangle) pairs of the surface, sharing no node, where the edge passes

@@ -6,7 +6,7 @@ The kernels are compiled on their first call, for the argument types of that cal
 cached on disk (``cache=True``). :func:`warm` therefore runs a tiny scene of each kind
 (one pillar, a flower with short pillars) through every path a node, the renderer or a
 bench takes: the bloom relaxation, a long step of each solver (``dynamics``,
-``quasistatic``, ``newton``, the latter with banded and with sparse factors) played in slices by the :class:`~.player.Player`, a gamma
+``newton``, the latter with banded and with sparse factors) played in slices by the :class:`~.player.Player`, a gamma
 change (the stability bound), and every measure (energy, residual, the audit's crossings,
 inverted cells and curl, penetrations, wilt). The tiny scenes bloom in a temporary folder,
 so they leave nothing in the bloom cache. With ``configs`` it then builds those scenes
