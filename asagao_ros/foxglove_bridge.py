@@ -18,8 +18,10 @@ One port negotiating both would need a relay in front of the two servers, copyin
 
 Both serve the same thing (msg_docs/asagao_foxglove.md):
 
-* channels, encoding ``cdr``, schema encoding ``ros2msg`` (the full .msg text, each used
-  type after a line of 80 ``=`` and ``MSG: pkg/msg/Type``): ``<node>/flower`` per node,
+* channels, encoding ``cdr``, schema encoding ``ros2msg``, the schema text a recording
+  holds (:func:`asagao_ros.recording.message_definition`: the .msg text, each used type
+  after a line of 80 ``=`` and ``MSG: pkg/Type`` as rosbag2 writes it, the form the
+  fields name, which Foxglove's and Lichtblick's parsers need): ``<node>/flower`` per node,
   ``/diagnostics``, ``/parameter_events``. The bytes are CDR as the specification has it
   (:class:`asagao_ros.recording.SpecCdr`: rclpy's padding of empty 8-byte sequences, as in
   every ParameterEvent, re-encoded). A ROS topic is subscribed only while some client
@@ -94,24 +96,10 @@ SERVICES = tuple((name, topics.SERVICE_TYPES[name])
 # Global topics, bridged once whatever the nodes.
 _GLOBAL_TOPICS = (topics.DIAGNOSTICS, topics.PARAMETER_EVENTS)
 
-_MSG_LINE = re.compile(r'^MSG: ([A-Za-z0-9_]+)/([A-Za-z0-9_]+)$', re.MULTILINE)
-
 _log = logging.getLogger(PROG)
 
 
 # ----- schemas -------------------------------------------------------------------------------
-def ros2msg_schema(type_name):
-    """Full ``ros2msg`` schema text of ``type_name`` as Foxglove reads it: the type's .msg,
-    then each type it uses after a line of 80 ``=`` and ``MSG: pkg/msg/Type``.
-
-    The text is the recording's (:func:`asagao_ros.recording.message_definition`), whose
-    section lines name types as ``pkg/Type``; here they get the ``/msg/`` that ROS 2
-    resource names (and rosbag2's encoding document) carry. Raises LookupError when a .msg
-    is not installed.
-    """
-    return _MSG_LINE.sub(r'MSG: \1/msg/\2', recording.message_definition(type_name))
-
-
 def service_schemas(srv_type):
     """``((request name, request text), (response name, response text))`` of a ROS 2
     service type such as 'std_srvs/srv/SetBool', each a ``ros2msg`` schema, split from the
@@ -500,8 +488,9 @@ class SdkServer(ServerListener):
         self._context = foxglove.Context()
         self._channels = {}
         for topic, type_name, _ in bridge.channels:
+            text = recording.message_definition(type_name)
             schema = foxglove.Schema(name=type_name, encoding='ros2msg',
-                                     data=ros2msg_schema(type_name).encode('utf-8'))
+                                     data=text.encode('utf-8'))
             self._channels[topic] = foxglove.Channel(topic, schema=schema,
                                                      message_encoding='cdr',
                                                      context=self._context)
@@ -678,7 +667,8 @@ class LegacyServer(FoxgloveServerListener):
         for topic, type_name, _ in self._bridge.channels:
             self._channel_of[topic] = await self._server.add_channel({
                 'topic': topic, 'encoding': 'cdr', 'schemaName': type_name,
-                'schemaEncoding': 'ros2msg', 'schema': ros2msg_schema(type_name)})
+                'schemaEncoding': 'ros2msg',
+                'schema': recording.message_definition(type_name)})
             self._topic_of[self._channel_of[topic]] = topic
         for name, (_, _, srv_type) in self._bridge.forwarded_services.items():
             (req_name, req_text), (res_name, res_text) = service_schemas(srv_type)

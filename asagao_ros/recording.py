@@ -226,6 +226,12 @@ def message_definition(type_name: str) -> str:
     The type's own ``.msg`` text, followed by each message type it uses (recursively, each
     once, depth first, in sorted order per level like rosbag2), every one introduced by a line
     of 80 ``=`` and a line ``MSG: pkg/Type``. Raises LookupError if a ``.msg`` is missing.
+
+    The one schema text of every ``ros2msg`` consumer here: the recorder, asagao_render and
+    the Foxglove bridge. The section lines name a type as the fields do (``pkg/Type``), as
+    rosbag2 writes them: Foxglove's and Lichtblick's parsers (``@foxglove/rosmsg``,
+    ``@lichtblick/rosmsg``) look a field's type up by that exact name and reject a text
+    whose sections say ``pkg/msg/Type`` (test/test_viewer_parsers.py runs both).
     """
     package, namespace, name = _split_type(type_name)
     return _full_text(package, namespace, name)

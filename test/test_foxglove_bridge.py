@@ -26,6 +26,8 @@ import pytest
 import websockets
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
+from asagao_ros import recording
+
 REPO = Path(__file__).resolve().parents[1]
 BIN = REPO / '.venv' / 'bin'
 START_TIMEOUT_S = 300.0     # a first start may compile the Numba kernels (minutes on a busy machine)
@@ -264,8 +266,11 @@ async def _session(url, subprotocol, probe, gamma):
                 services[service['name']] = service
         for channel in channels.values():
             assert (channel['encoding'], channel['schemaEncoding']) == ('cdr', 'ros2msg')
-            for line in re.findall(r'^MSG: .*$', channel['schema'], re.MULTILINE):
-                assert re.fullmatch(r'MSG: \w+/msg/\w+', line), line
+            # The text a recording holds, section lines 'MSG: pkg/Type' as rosbag2 writes
+            # them (with pkg/msg/Type, Foxglove's and Lichtblick's parsers fail).
+            assert channel['schema'] == recording.message_definition(channel['schemaName'])
+            lines = re.findall(r'^MSG: .*$', channel['schema'], re.MULTILINE)
+            assert lines and all(re.fullmatch(r'MSG: \w+/\w+', line) for line in lines), lines
         stores = {topic: _typestore(c['schemaName'], c['schema'])
                   for topic, c in channels.items()}
 
