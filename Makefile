@@ -51,9 +51,10 @@ $(WARM): $(STAMP) $(wildcard asagao_ros/core/*.py) $(WARM_SCENES)
 # The viewers' schema parsers for test/test_viewer_parsers.py, pinned in its package-lock.json
 # (Foxglove Studio 1.48's and Lichtblick's); reinstalled when the pins change.
 NPM_DIR := test/viewer_parsers
-NPM_STAMP := $(VENV)/.npm-$(shell cat $(NPM_DIR)/package.json $(NPM_DIR)/package-lock.json | sha1sum | cut -c1-12)
+NPM_FILES := $(NPM_DIR)/package.json $(NPM_DIR)/package-lock.json
+NPM_STAMP := $(VENV)/.npm-$(shell cat $(NPM_FILES) | sha1sum | cut -c1-12)
 
-$(NPM_STAMP): $(NPM_DIR)/package.json $(NPM_DIR)/package-lock.json | $(STAMP)
+$(NPM_STAMP): $(NPM_FILES) | $(STAMP)
 	cd $(NPM_DIR) && npm ci --no-audit --no-fund
 	rm -f $(VENV)/.npm-* && touch $@
 

@@ -15,8 +15,9 @@ test/viewer_parsers/decode.js). Three sources, all that a user opens:
 * a short asagao_render of the flower, the same.
 
 Each decode must equal rclpy's reading of the same bytes, field by field, leave over no
-more than DDS's padding of a payload to 4 bytes, and say what the scene is (a TRIANGLE_LIST of 2500 triangles in frame
-``asagao``, the node's diagnostics and parameter events).
+more than DDS's padding of a payload to 4 bytes, and say what the scene is (a
+TRIANGLE_LIST of 2500 triangles in frame ``asagao``, the node's diagnostics, the
+ParameterEvent of a set).
 """
 import asyncio
 import base64
