@@ -24,6 +24,7 @@ traceback), 1 a write error (e.g. a full disk) or a diverged model, 130 interrup
 SIGINT/SIGTERM (the file is closed with its summary and holds every frame made so far).
 """
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
@@ -33,11 +34,12 @@ import sys
 import threading
 import time
 
-from asagao_ros import diagnostics, recording, topics
+from asagao_ros import diagnostics, recording, replay, topics
 from asagao_ros.core import Simulation
 from asagao_ros.core import clock
 from asagao_ros.core.player import Player
 from asagao_ros.core import parameters as table
+from asagao_ros.core.state import OPENING_EPS_H
 from asagao_ros.marker_encoding import encode_marker, fade_colors, triangle_list_points
 
 __all__ = [
@@ -192,11 +194,17 @@ def _parameter_event(values, stamp):
 # The fade, frame by frame
 # ----------------------------------------------------------------------------------------
 
+#: Frame modes: ``live``, frames at the live node's rate of plant time between the rest
+#: states (:mod:`asagao_ros.replay`); ``long-steps``, one frame per long step.
+LIVE, LONG_STEPS = 'live', 'long-steps'
+FRAME_MODES = (LIVE, LONG_STEPS)
+
+
 @dataclasses.dataclass
 class Frame:
     """One published frame: the mesh and the state at one plant time."""
 
-    index: int                 # 0 = the start (the bloom, or the bud)
+    index: int                 # 0 = the start (the bloom, or the bud), then every frame
     plant_time_h: float        # [h]
     stamp_ns: int              # ROS time of the frame [ns] (clock.stamp_ns)
     marker: bytes              # CDR of the visualization_msgs/Marker
@@ -204,82 +212,188 @@ class Frame:
     report: object             # LongStepReport of the long step, None for the bloom
     state: str                 # 'running' or 'finished'
     wall_s: float              # wall time spent making this frame [s]
+    long_step: int = 0         # long steps done at or before this frame (0: the start)
+    kind: str = replay.REST    # replay.REST, or how a frame between rest states was made
+    positions: object = None   # [node_count, 3] m, the mesh's node positions (not a copy)
 
 
 def _split(stamp):
     return stamp // 1_000_000_000, stamp % 1_000_000_000
 
 
+class _At:
+    """What :func:`diagnostics.status_values` reads of a Simulation, at another plant time
+    [h] between two of its rest states (the contraction and phase of that time)."""
+
+    def __init__(self, sim, plant_time_h):
+        self.config = sim.config
+        self.plant_time_h = plant_time_h
+        self._schedule = sim.schedule
+
+    def contraction(self):
+        return self._schedule.factors(max(self.plant_time_h, 0.0))
+
+    @property
+    def phase(self):
+        return 'opening' if self.plant_time_h < -OPENING_EPS_H else 'fading'
+
+
 def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=None,
-                on_progress=None, penetrations=True):
+                on_progress=None, penetrations=True, frames=LIVE):
     """Yield the :class:`Frame` s of the fade of ``sim`` from its bloom to ``end_hours`` [h].
 
-    The bloom (the current state, normally plant time 0) first, then one frame per long step
-    of ``sim.config.long_step_h`` (the last one shorter if ``end_hours`` is not a multiple;
-    from a bud, ``opening_long_step_h`` until full bloom).
+    The bloom (the current state, normally plant time 0) first, then the rest state of
+    every long step of ``sim.config.long_step_h`` (the last one shorter if ``end_hours`` is
+    not a multiple; from a bud, ``opening_long_step_h`` until full bloom). With ``frames``
+    ``'live'`` (default), also a frame at every plant time of the live node's frame grid
+    (``plant_hours_per_second / publish_rate_hz`` apart from the first frame) between two
+    rest states, on a path between them that keeps the surface free of crossings where the
+    solver does (:mod:`asagao_ros.replay`; ``Frame.kind`` says how it was made); its
+    colours are the two rest states' wilt levels interpolated in plant time. The rest
+    states are the same bit for bit in both modes.
     ``values`` are the node's parameters (frame_id, marker_ns, marker_id, position_m,
-    plant_hours_per_second are used). ``max_short_steps`` caps each long step (default the
-    core's ``max_short_steps``). ``stop()`` returning True ends the fade early (after the
-    current slice of short steps, without a frame for the unfinished long step).
-    ``on_progress(frame_index, short_steps_so_far)`` is called while a long step runs.
-    ``penetrations`` adds the core's independent penetration count to each diagnostics.
+    plant_hours_per_second, publish_rate_hz are used). ``max_short_steps`` caps each long
+    step (default the core's ``max_short_steps``). ``stop()`` returning True ends the fade
+    early (after the current slice of short steps, without a frame for the unfinished long
+    step, nor any between it and the last rest state).
+    ``on_progress(long_step_index, short_steps_so_far)`` is called while a long step runs.
+    ``penetrations`` adds the core's independent penetration count to each rest state's
+    diagnostics (frames between rest states repeat the last count, as a live node repeats
+    its last check).
     """
+    if frames not in FRAME_MODES:
+        raise ValueError(f'frames must be one of {FRAME_MODES}, got {frames!r}')
     stop = stop or (lambda: False)
     on_progress = on_progress or (lambda index, steps: None)
     cfg = sim.config
     rate = float(values['plant_hours_per_second'])
+    live = frames == LIVE
+    frame_h = rate / float(values['publish_rate_hz'])     # plant hours per live frame
     cap = int(cfg.max_short_steps if max_short_steps is None else max_short_steps)
     triangles = sim.topology.triangles
     origin_h = sim.plant_time_h
+    # Only Newton with contact keeps its states apart (CCD-cut line search); elsewhere the
+    # frames between rest states are interpolated unchecked.
+    checked = cfg.solver == 'newton' and cfg.barrier_stiffness > 0
+    checker = replay.SegmentChecker(triangles, cfg.barrier_distance_m) \
+        if live and checked else None
     extra_common = [('end_time_h', f'{end_hours:.6g}'),
                     ('plant_hours_per_second', f'{rate:.6g}')]
-    index = 0
+    long_index = 0
+    count = 0
     report = None
+    last = None     # the last rest state: (plant time [h], positions copy, wilt, count)
     # The target is the end of the fade: the player never waits, it only works.
     player = Player(sim, steps_per_frame=SLICE_SHORT_STEPS, max_short_steps=cap,
                     end_time_h=end_hours)
     player.set_target(end_hours)
+
+    def marker_of(stamp, points_x, wilt):
+        sec, nanosec = _split(stamp)
+        return encode_marker(
+            stamp_sec=sec, stamp_nanosec=nanosec, frame_id=values['frame_id'],
+            ns=values['marker_ns'], marker_id=values['marker_id'],
+            points=triangle_list_points(points_x, triangles),
+            colors=fade_colors(wilt, triangles),
+            position=values['position_m'], orientation=(0.0, 0.0, 0.0, 1.0),
+            scale=(1.0, 1.0, 1.0), color=(1.0, 1.0, 1.0, 1.0))
+
+    def diagnostics_of(stamp, view, rep, state, wall, count_now, steps_last, kind):
+        sec, nanosec = _split(stamp)
+        # The node's realtime factor is plant time over ROS time; on this file's timeline
+        # that is the mapping itself (0 for the bloom, where no plant time passed).
+        realtime = rate * 3600.0 if rep is not None else 0.0
+        status = diagnostics.status_values(
+            view, rep, state=state, wall_per_frame_s=wall, realtime_factor=realtime,
+            penetrations=count_now,
+            extra=extra_common + [
+                ('short_steps_last_frame', steps_last),
+                ('scene', cfg.scene), ('pending_on_reset', ''), ('replay_frame', kind)])
+        return diagnostics.build_diagnostic_array(
+            node_name=NODE_NAME, values=status, stamp_sec=sec, stamp_nanosec=nanosec)
+
     while True:
         begin = time.perf_counter()
-        if index > 0:
-            player.frame()
-            while not player.settled and not stop():
-                on_progress(index, player.report.short_steps)
+        records = None
+        if long_index > 0:
+            capture = replay.newton_iterates(sim.positions) if checker is not None \
+                else contextlib.nullcontext()
+            with capture as records:
                 player.frame()
+                while not player.settled and not stop():
+                    on_progress(long_index, player.report.short_steps)
+                    player.frame()
             report = player.report
             if not player.settled:
                 return      # interrupted inside this long step: no half-relaxed frame
+        solve_s = time.perf_counter() - begin
         finished = player.at_end
+        wilt = sim.node_wilt()
+        count_now = sim.penetrations() if penetrations else None
+        if live and last is not None:
+            yield from _between(sim, last, records, checker, checked, report, origin_h,
+                                frame_h, start_ns, rate, count, marker_of, diagnostics_of,
+                                wilt, long_index)
+            count += len(replay.frame_times(last[0], sim.plant_time_h, origin_h, frame_h))
+            # The rest state's frame counts its long step's solve, not the frames between.
+            begin = time.perf_counter() - solve_s
         # start_ns is the first frame's (the bloom's, or a bud's before it).
         stamp = clock.stamp_ns(sim.plant_time_h - origin_h, start_ns=start_ns,
                                plant_hours_per_second=rate)
-        sec, nanosec = _split(stamp)
-        marker = encode_marker(
-            stamp_sec=sec, stamp_nanosec=nanosec, frame_id=values['frame_id'],
-            ns=values['marker_ns'], marker_id=values['marker_id'],
-            points=triangle_list_points(sim.positions, triangles),
-            colors=fade_colors(sim.node_wilt(), triangles),
-            position=values['position_m'], orientation=(0.0, 0.0, 0.0, 1.0),
-            scale=(1.0, 1.0, 1.0), color=(1.0, 1.0, 1.0, 1.0))
+        marker = marker_of(stamp, sim.positions, wilt)
         state = diagnostics.FINISHED if finished else diagnostics.RUNNING
-        wall = time.perf_counter() - begin
-        # The node's realtime factor is plant time over ROS time; on this file's timeline
-        # that is the mapping itself (0 for the bloom, where no plant time passed).
-        realtime = rate * 3600.0 if index > 0 else 0.0
-        status = diagnostics.status_values(
-            sim, report, state=state, wall_per_frame_s=wall, realtime_factor=realtime,
-            penetrations=sim.penetrations() if penetrations else None,
-            extra=extra_common + [
-                ('short_steps_last_frame', report.short_steps if report else 0),
-                ('scene', cfg.scene), ('pending_on_reset', '')])
-        array = diagnostics.build_diagnostic_array(
-            node_name=NODE_NAME, values=status, stamp_sec=sec, stamp_nanosec=nanosec)
-        yield Frame(index=index, plant_time_h=sim.plant_time_h, stamp_ns=stamp, marker=marker,
+        array = diagnostics_of(stamp, sim, report, state, time.perf_counter() - begin,
+                               count_now, report.short_steps if report else 0, replay.REST)
+        yield Frame(index=count, plant_time_h=sim.plant_time_h, stamp_ns=stamp, marker=marker,
                     diagnostics=array, report=report, state=state,
-                    wall_s=time.perf_counter() - begin)
+                    wall_s=time.perf_counter() - begin, long_step=long_index,
+                    kind=replay.REST, positions=sim.positions)
+        count += 1
         if finished or stop():
             return
-        index += 1
+        last = (sim.plant_time_h, sim.positions.copy(), wilt, count_now)
+        long_index += 1
+
+
+def _between(sim, last, records, checker, checked, report, origin_h, frame_h, start_ns,
+             rate, first_index, marker_of, diagnostics_of, wilt, long_index):
+    """The live frames strictly between the rest state ``last`` and ``sim``'s (see
+    :func:`fade_frames`): on :func:`replay.long_step_path`'s path, at the fraction of the
+    long step's plant time each frame's is."""
+    begin = time.perf_counter()
+    t_a, x_a, wilt_a, count_a = last
+    t_b = sim.plant_time_h
+    times = replay.frame_times(t_a, t_b, origin_h, frame_h)
+    if not times:
+        return
+    kind, path, keep = replay.long_step_path(x_a, sim.positions, records, checker,
+                                             checked=checked)
+    steps = report.short_steps
+    # Between rest states the solve is under way: not settled, no residual of its own,
+    # the iterations passed so far (on the solver's path, those of the point's segment).
+    partial = dataclasses.replace(report, settled=False, residual_n=math.nan, hit_cap=False)
+    passed_before = 0
+    for k, t in enumerate(times):
+        fraction = (t - t_a) / (t_b - t_a)
+        x, segment = path.at(fraction)
+        if kind == replay.SOLVER_PATH:
+            passed = keep[segment]
+        elif kind == replay.HELD:
+            passed = 0
+        else:
+            passed = int(round(fraction * steps))
+        stamp = clock.stamp_ns(t - origin_h, start_ns=start_ns, plant_hours_per_second=rate)
+        marker = marker_of(stamp, x, (1.0 - fraction) * wilt_a + fraction * wilt)
+        rep = dataclasses.replace(partial, hours=t, short_steps=passed)
+        wall = time.perf_counter() - begin
+        array = diagnostics_of(stamp, _At(sim, t), rep, diagnostics.RUNNING, wall, count_a,
+                               passed - passed_before, kind)
+        passed_before = passed
+        yield Frame(index=first_index + k, plant_time_h=t, stamp_ns=stamp, marker=marker,
+                    diagnostics=array, report=rep, state=diagnostics.RUNNING,
+                    wall_s=time.perf_counter() - begin, long_step=long_index - 1, kind=kind,
+                    positions=x)
+        begin = time.perf_counter()
 
 
 def _long_step_count(now_h, end_h, step_h, opening_step_h=None):
@@ -317,6 +431,8 @@ class RenderSummary:
     hit_cap_frames: int
     interrupted: bool
     scene: str
+    frame_mode: str = LIVE     # 'live' or 'long-steps' (FRAME_MODES)
+    frame_kinds: dict = dataclasses.field(default_factory=dict)   # replay kind: frames
 
     @property
     def frames_per_s(self):
@@ -333,8 +449,10 @@ class RenderSummary:
         head = 'interrupted: ' if self.interrupted else ''
         capped = f', {self.hit_cap_frames} long steps hit the short-step cap' \
             if self.hit_cap_frames else ''
+        kinds = ', '.join(f'{n} {k}' for k, n in sorted(self.frame_kinds.items()))
         return (f'{head}wrote {self.output}: {self.frames} frames of the {self.scene} '
-                f'(plant time {self.start_time_h:.6g} to {self.plant_time_h:.6g} h), {size}, '
+                f'(plant time {self.start_time_h:.6g} to {self.plant_time_h:.6g} h, '
+                f'{self.long_steps} long steps; {kinds}), {size}, '
                 f'{self.wall_s:.2f} s wall ({self.build_s:.2f} s scene build), '
                 f'{self.frames_per_s:.2f} frames/s{capped}')
 
@@ -383,7 +501,7 @@ class _Progress:
 
 def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
            chunk_size=recording.DEFAULT_CHUNK_SIZE, start_ns=None, stop=None,
-           progress_stream=None, penetrations=True):
+           progress_stream=None, penetrations=True, frames=LIVE):
     """Render the fade of the scene given by ``overrides`` (params) into ``output`` (MCAP).
 
     ``overrides``: {parameter: value} (see :func:`load_params`; None = the default scene).
@@ -391,7 +509,9 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
     scene's ``fade_duration_h``). ``start_ns``: ROS time of the first frame, the bloom or the
     bud (default: the wall
     clock then). ``stop()`` True interrupts (the file is still closed properly).
-    ``progress_stream``: where the progress bar goes (None = no bar).
+    ``progress_stream``: where the progress bar goes (None = no bar). ``frames``: ``'live'``
+    (frames at the live rate between the rest states) or ``'long-steps'`` (one per long
+    step); see :func:`fade_frames`.
 
     Returns a :class:`RenderSummary`. Raises :class:`recording.UnwritablePathError` before
     any work if ``output`` cannot be written, ValueError for a scene the core refuses,
@@ -408,6 +528,8 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
         raise ValueError(f'end hours must be finite and >= 0, got {end_hours!r}')
     if max_short_steps is not None and int(max_short_steps) < 1:
         raise ValueError(f'max short steps must be >= 1, got {max_short_steps!r}')
+    if frames not in FRAME_MODES:
+        raise ValueError(f'frames must be one of {FRAME_MODES}, got {frames!r}')
     stop = stop or (lambda: False)
     # Spec CDR for the rclpy-built messages (rclpy's own bytes of a ParameterEvent are not;
     # see asagao_ros.recording.SpecCdr). The Marker bytes of encode_marker already are.
@@ -420,7 +542,8 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
     total_steps = _long_step_count(start_h, end_hours, cfg.long_step_h,
                                    cfg.opening_long_step_h)
     bar = _Progress(progress_stream, total_steps, end_hours, progress_stream is not None)
-    frames = short_steps = capped = 0
+    written = long_steps = short_steps = capped = 0
+    kinds = {}
     plant_h = start_h
     writer = recording.Ros2McapWriter(path, chunk_size=chunk_size)
     try:
@@ -439,7 +562,8 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
 
         for frame in fade_frames(sim, end_hours=end_hours, start_ns=start_ns, values=values,
                                  max_short_steps=max_short_steps, stop=stop,
-                                 on_progress=on_progress, penetrations=penetrations):
+                                 on_progress=on_progress, penetrations=penetrations,
+                                 frames=frames):
             writer.write(channels[FLOWER_TOPIC], frame.marker,
                          log_time_ns=frame.stamp_ns, publish_time_ns=frame.stamp_ns)
             writer.write(channels[DIAGNOSTICS_TOPIC],
@@ -448,24 +572,26 @@ def render(output, *, overrides=None, end_hours=None, max_short_steps=None,
             # Each frame is its own chunk on disk at once (a frame is ~0.3 MB, so zstd still
             # has plenty to work with): a render killed with SIGKILL loses no finished frame.
             writer.flush()
-            frames += 1
+            written += 1
+            kinds[frame.kind] = kinds.get(frame.kind, 0) + 1
             plant_h = frame.plant_time_h
-            if frame.report is not None:
+            if frame.kind == replay.REST and frame.report is not None:
+                long_steps += 1
                 short_steps += frame.report.short_steps
                 capped += int(frame.report.hit_cap)
-            bar.show(frame.index, plant_h, 'capped' if frame.report and frame.report.hit_cap
+            bar.show(frame.long_step, plant_h, 'capped' if frame.report and frame.report.hit_cap
                      else '')
     finally:
         bar.done()
         writer.close()
-    interrupted = bool(stop()) and frames < total_steps + 1
+    interrupted = bool(stop()) and long_steps < total_steps
     size = os.path.getsize(path)
     wall = time.perf_counter() - wall_begin
     return RenderSummary(
-        output=os.fspath(output), frames=frames, long_steps=max(0, frames - 1),
+        output=os.fspath(output), frames=written, long_steps=long_steps,
         start_time_h=start_h, plant_time_h=plant_h, end_hours=end_hours, bytes=size,
         wall_s=wall, build_s=build_s, fade_s=wall - build_s, short_steps=short_steps, hit_cap_frames=capped,
-        interrupted=interrupted, scene=cfg.scene)
+        interrupted=interrupted, scene=cfg.scene, frame_mode=frames, frame_kinds=kinds)
 
 
 # ----------------------------------------------------------------------------------------
@@ -487,6 +613,10 @@ def build_parser():
     parser.add_argument('--max-short-steps', type=int, metavar='N',
                         help="cap on the short steps of each long step (default: the core's "
                         'max_short_steps)')
+    parser.add_argument('--frames', choices=FRAME_MODES, default=LIVE,
+                        help="'live' (default): frames at the live node's rate of plant time "
+                        '(publish_rate_hz of plant_hours_per_second), free of crossings '
+                        "between the rest states; 'long-steps': one frame per long step")
     parser.add_argument('--chunk-size', type=int, default=recording.DEFAULT_CHUNK_SIZE,
                         metavar='BYTES', help='MCAP chunk size (default %(default)s)')
     parser.add_argument('--start-time-ns', type=int, metavar='NS',
@@ -541,7 +671,7 @@ def _run(args, stop):
                          max_short_steps=args.max_short_steps, chunk_size=args.chunk_size,
                          start_ns=args.start_time_ns, stop=stop.is_set,
                          progress_stream=None if args.no_progress or args.json else sys.stderr,
-                         penetrations=not args.no_penetrations)
+                         penetrations=not args.no_penetrations, frames=args.frames)
     except recording.UnwritablePathError as err:
         return fail(err, _EXIT_USAGE)
     except FloatingPointError as err:
