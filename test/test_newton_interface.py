@@ -47,7 +47,9 @@ def renders(tmp_path_factory):
 
 def test_every_published_mesh_of_the_rest_preset_is_free_of_self_intersection(renders):
     meshes = renders
-    assert len(meshes) == 11  # the bloom and ten long steps of 0.5 h
+    # The bloom, ten long steps of 0.5 h and the live frames between them (10 Hz of 5 h
+    # in 60 s: 60 a long step).
+    assert len(meshes) == 601
     for k, (nodes, triangles) in enumerate(meshes):
         pairs, _ = audit.self_intersections(nodes, triangles)
         assert pairs == 0, f'frame {k}: {pairs} edge-triangle crossings'

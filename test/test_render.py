@@ -2,7 +2,7 @@
 
 The core is still being tuned and a full long step can take long, so renders here cap the
 short steps of each long step (the API and the file do not depend on the cap): the pillar
-over the whole 5 h fade, the flower over a short one.
+over the whole 5 h fade (live frames, and one per long step), the flower over a short one.
 """
 import importlib
 import json
@@ -19,7 +19,7 @@ import yaml
 from mcap.reader import make_reader
 from rclpy.serialization import deserialize_message
 
-from asagao_ros import diagnostics, recording, render
+from asagao_ros import diagnostics, recording, render, replay
 from asagao_ros.core import clock
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -71,12 +71,48 @@ def _run(args, domain, timeout=300):
 
 @pytest.fixture(scope='module')
 def pillar(tmp_path_factory):
-    """The pillar's whole fade rendered in-process with fixed stamps."""
+    """The pillar's whole fade rendered in-process with fixed stamps, live frames."""
     path = str(tmp_path_factory.mktemp('pillar') / 'pillar.mcap')
     overrides = render.load_params(PILLAR_PARAMS)
     summary = render.render(path, overrides=overrides, max_short_steps=PILLAR_CAP,
                             start_ns=START_NS)
     return path, summary, overrides
+
+
+@pytest.fixture(scope='module')
+def pillar_long_steps(tmp_path_factory):
+    """The same fade with one frame per long step (--frames long-steps)."""
+    path = str(tmp_path_factory.mktemp('pillar_ls') / 'pillar.mcap')
+    overrides = render.load_params(PILLAR_PARAMS)
+    summary = render.render(path, overrides=overrides, max_short_steps=PILLAR_CAP,
+                            start_ns=START_NS, frames=render.LONG_STEPS)
+    return path, summary, overrides
+
+
+def _live_spacing_ns(overrides):
+    """ROS time between two live frames [ns]: 1 / publish_rate_hz."""
+    return round(1e9 / overrides['publish_rate_hz'])
+
+
+def _crossings_per_frame(path, overrides=None):
+    """The exact edge-triangle count (core/audit.py) of every /asagao/flower frame of the
+    recording, its node positions rebuilt from the Marker's TRIANGLE_LIST."""
+    import numpy as np
+    from asagao_ros import frames
+    from asagao_ros.core import audit
+    from asagao_ros.core import parameters as table
+    from asagao_ros.core.model import build_model
+    values = render.parameter_values(overrides)
+    topology = build_model(table.config_from_values(values)).topology
+    triangles = topology.triangles
+    x = np.zeros((topology.node_count, 3))
+    counts = []
+    for topic, _schema, _log, _pub, data in recording.read_messages(path):
+        if topic == render.FLOWER_TOPIC:
+            mesh = frames.decode_marker(data)
+            x[triangles.reshape(-1)] = mesh.triangles.reshape(-1, 3)
+            counts.append(int(audit.self_intersections(x, triangles)[0]))
+    return counts
 
 
 @pytest.fixture(scope='module')
@@ -151,8 +187,8 @@ def test_every_message_decodes(pillar):
 # Content
 # --------------------------------------------------------------------------------------
 
-def test_one_marker_per_long_step_plus_bloom(pillar):
-    path, summary, overrides = pillar
+def test_one_marker_per_long_step_plus_bloom(pillar_long_steps):
+    path, summary, overrides = pillar_long_steps
     _, _, _, messages = _read(path)
     markers = [m for _, c, m in messages if c.topic == '/asagao/flower']
     arrays = [m for _, c, m in messages if c.topic == '/diagnostics']
@@ -169,12 +205,15 @@ def test_one_marker_per_long_step_plus_bloom(pillar):
 
 
 def test_stamps_follow_plant_time(pillar):
-    path, _, overrides = pillar
+    """Live frames: one every 1 / publish_rate_hz of ROS time from the bloom, each at
+    plant_hours_per_second times that of plant time; the diagnostics share the stamps."""
+    path, summary, overrides = pillar
     _, _, _, messages = _read(path)
     from diagnostic_msgs.msg import DiagnosticArray
     from visualization_msgs.msg import Marker
     rate = overrides['plant_hours_per_second']
-    plant = []
+    spacing = _live_spacing_ns(overrides)
+    plant, diag_stamps = [], []
     for _, channel, message in messages:
         assert message.log_time == message.publish_time
         if channel.topic == '/diagnostics':
@@ -182,24 +221,54 @@ def test_stamps_follow_plant_time(pillar):
             hours = float(_status(array)['plant_time_h'])
             stamp = array.header.stamp.sec * 10**9 + array.header.stamp.nanosec
             assert stamp == message.log_time
-            assert stamp == clock.stamp_ns(hours, start_ns=START_NS, plant_hours_per_second=rate)
+            # plant_time_h is written to 6 digits: within 1e-5 relative of the stamp's.
+            assert hours == pytest.approx((stamp - START_NS) * 1e-9 * rate, rel=1e-5,
+                                          abs=1e-9)
             plant.append(hours)
+            diag_stamps.append(stamp)
         elif channel.topic == '/asagao/flower':
             marker = deserialize_message(message.data, Marker)
             stamp = marker.header.stamp.sec * 10**9 + marker.header.stamp.nanosec
             assert stamp == message.log_time
-    assert plant == pytest.approx([0.5 * i for i in range(11)])
     markers = [m.log_time for _, c, m in messages if c.topic == '/asagao/flower']
-    assert markers[0] == START_NS
-    assert markers == [clock.stamp_ns(h, start_ns=START_NS, plant_hours_per_second=rate)
-                       for h in plant]
+    frames = round(5.0 / rate * overrides['publish_rate_hz']) + 1    # 5 h at the live rate
+    assert len(markers) == frames == summary.frames == 601
+    assert markers == [START_NS + k * spacing for k in range(frames)]
+    assert diag_stamps == markers
+    assert plant == sorted(plant)
+    # The long steps' rest states stand at their own plant times, every 0.5 h.
+    assert [plant[k] for k in range(0, frames, 60)] == pytest.approx([0.5 * i for i in range(11)])
+
+
+def test_live_frames_keep_the_rest_states_bit_for_bit(pillar, pillar_long_steps):
+    """The frames at the long steps are the same Marker bytes as one frame per long step
+    writes (same stamps, same rest states, same colours); the frames between are new."""
+    live = [m for _, c, m in _read(pillar[0])[3] if c.topic == '/asagao/flower']
+    steps = [m for _, c, m in _read(pillar_long_steps[0])[3] if c.topic == '/asagao/flower']
+    assert len(steps) == 11 and len(live) == 601
+    by_stamp = {m.log_time: m.data for m in live}
+    for m in steps:
+        assert by_stamp[m.log_time] == m.data
+    assert pillar[1].long_steps == pillar_long_steps[1].long_steps == 10
+    assert pillar[1].short_steps == pillar_long_steps[1].short_steps
+
+
+def test_live_frames_have_no_crossings(pillar):
+    """Every written pillar frame, rest state or between, has 0 edge-triangle crossings."""
+    path, summary, overrides = pillar
+    counts = _crossings_per_frame(path, overrides)
+    assert len(counts) == summary.frames == 601
+    assert counts == [0] * len(counts)
+    assert summary.frame_kinds[replay.REST] == 11
+    assert sum(summary.frame_kinds.values()) == 601
+    assert set(summary.frame_kinds) <= {replay.REST, replay.STRAIGHT, replay.SOLVER_PATH}
 
 
 def test_diagnostics_run_then_finish(pillar):
-    path, _, _ = pillar
+    path, summary, _ = pillar
     _, _, _, messages = _read(path)
     from diagnostic_msgs.msg import DiagnosticArray
-    states = []
+    states, kinds, settled = [], [], []
     for _, channel, message in messages:
         if channel.topic == '/diagnostics':
             array = deserialize_message(message.data, DiagnosticArray)
@@ -207,7 +276,37 @@ def test_diagnostics_run_then_finish(pillar):
             values = _status(array)
             assert values['scene'] == 'pillar'
             states.append(values['state'])
-    assert states == [diagnostics.RUNNING] * 10 + [diagnostics.FINISHED]
+            kinds.append(values['replay_frame'])
+            settled.append(values['settled'])
+    assert states == [diagnostics.RUNNING] * 600 + [diagnostics.FINISHED]
+    # A rest state every 60 frames; between them the solve is shown under way.
+    assert [k for k in range(601) if kinds[k] == replay.REST] == list(range(0, 601, 60))
+    assert all(settled[k] == 'false' for k in range(601) if kinds[k] != replay.REST)
+
+
+def test_between_frames_colours_follow_plant_time(pillar):
+    """A frame's vertex colours lie between those of the rest states around it, in
+    proportion to its plant time."""
+    import numpy as np
+    from visualization_msgs.msg import Marker
+    markers = [m for _, c, m in _read(pillar[0])[3] if c.topic == '/asagao/flower']
+
+    def colours(k):
+        msg = deserialize_message(markers[k].data, Marker)
+        return np.array([(c.r, c.g, c.b) for c in msg.colors])
+    a, b, mid = colours(120), colours(180), colours(150)
+    assert not np.allclose(a, b)
+    assert np.allclose(mid, 0.5 * (a + b), atol=2e-3)
+
+
+def test_other_solvers_interpolate_unchecked(tmp_path):
+    """The paper's dynamics keep no states apart: its frames between rest states are the
+    straight interpolation, marked unchecked."""
+    path = str(tmp_path / 'dyn.mcap')
+    overrides = dict(render.load_params(PILLAR_PARAMS), solver='dynamics')
+    summary = render.render(path, overrides=overrides, end_hours=0.5, max_short_steps=20,
+                            start_ns=START_NS)
+    assert summary.frame_kinds == {replay.REST: 2, replay.UNCHECKED: 59}
 
 
 def test_parameter_event_at_start(pillar):
@@ -235,11 +334,24 @@ def test_flower_command_line(flower):
     assert 'frames' in result.stdout and 'wall' in result.stdout
     _, summary, _, messages = _read(path)
     markers = [m for _, c, m in messages if c.topic == '/asagao/flower']
-    assert len(markers) == 3            # bloom, 0.5 h, 1 h
+    # 1 h at 5 h per 60 s and 10 Hz: a frame every 100 ms of ROS time, 12 s in all.
+    assert len(markers) == 121
+    assert [m.log_time for m in markers] == [START_NS + k * 100_000_000 for k in range(121)]
     from visualization_msgs.msg import Marker
     last = deserialize_message(markers[-1].data, Marker)
     assert len(last.points) == 3 * 2500
-    assert summary.statistics.message_count == 3 + 3 + 1
+    assert summary.statistics.message_count == 121 + 121 + 1
+
+
+def test_flower_frames_have_no_crossings(flower):
+    """Every flower frame of the short render, the rest states and the 118 between them
+    (on the solver's path where the straight segment would cross), has 0 crossings by
+    the exact edge-triangle test."""
+    path, result = flower
+    assert result.returncode == 0, result.stderr
+    counts = _crossings_per_frame(path)
+    assert len(counts) == 121
+    assert counts == [0] * 121
 
 
 # --------------------------------------------------------------------------------------
@@ -429,8 +541,10 @@ def test_a_day_from_the_bud_renders_the_opening_then_the_fade(tmp_path):
     plant time from the first frame (the bud's) at START_NS."""
     path = str(tmp_path / 'day.mcap')
     overrides = dict(render.load_params(PILLAR_PARAMS), start='bud', bloom_duration_h=0.5)
+    # One frame per long step: the long steps' sequence is what this is about.
     summary = render.render(path, overrides=overrides, end_hours=1.0,
-                            max_short_steps=PILLAR_CAP, start_ns=START_NS)
+                            max_short_steps=PILLAR_CAP, start_ns=START_NS,
+                            frames=render.LONG_STEPS)
     assert summary.start_time_h == -0.5 and summary.plant_time_h == 1.0
     assert 'plant time -0.5 to 1 h' in summary.text()
     _, _, _, messages = _read(path)
