@@ -6,7 +6,10 @@ the file a live ``asagao_sim`` + ``asagao_recorder`` pair would have produced:
 
 * ``/asagao/flower`` (visualization_msgs/msg/Marker, TRIANGLE_LIST, the bytes of
   :func:`asagao_ros.marker_encoding.encode_marker`, offered QoS reliable / transient_local /
-  depth 1): the bloom (plant time 0) first, then one frame per long step;
+  depth 1): the bloom (plant time 0) first, then a frame every ``1 / publish_rate_hz`` of
+  ROS time as a live run shows them: the rest state of each long step at its plant time,
+  the frames between on a path that keeps the surface free of crossings
+  (:mod:`asagao_ros.replay`); with ``--frames long-steps`` one frame per long step;
 * ``/diagnostics`` (diagnostic_msgs/msg/DiagnosticArray from :mod:`asagao_ros.diagnostics`):
   one per frame with the same stamp, state ``running``, the last one ``finished``;
 * ``/parameter_events`` (rcl_interfaces/msg/ParameterEvent): one event at the start, node
@@ -18,6 +21,7 @@ bud) is written; log_time = publish_time = stamp,
 so the file plays back at the pace of a live run (``plant_hours_per_second``).
 
     asagao_render [--params FILE] --output FILE.mcap [--end-hours H] [--max-short-steps N]
+                  [--frames live|long-steps]
 
 Exit codes: 0 done, 2 bad arguments / parameters / unwritable output (one line, no
 traceback), 1 a write error (e.g. a full disk) or a diverged model, 130 interrupted by
