@@ -1,9 +1,17 @@
 """The simulator's state as one ``diagnostic_msgs/DiagnosticStatus`` (live and offline).
 
 Keys are the parameter names where they are one (``gamma_inner``, ``gamma_outer``), so a
-Foxglove plot of ``/diagnostics`` and ``/parameter_events`` line up.
+Foxglove plot of ``/diagnostics`` and ``/parameter_events`` line up. The flower's shape
+descriptors (:mod:`asagao_ros.core.descriptors`) are among them, recomputed only when the
+positions or rest lengths changed since the last status of that state.
 """
+import math
+import weakref
+
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from asagao_ros.core import descriptors
 
 RUNNING, PAUSED, FINISHED = 'running', 'paused', 'finished'
 # Not stepping yet: holding the bloom until ~/flower has a subscriber (wait_for_subscriber_s).
@@ -42,9 +50,42 @@ def status_values(sim, report, *, state, wall_per_frame_s, realtime_factor,
         ('contacts', str(report.contacts if report else 0)),
         ('penetrations', str(penetrations if penetrations is not None
                              else (report.crossings if report else 0))),
+    ] + shape_values(sim) + [
         ('wall_per_frame_s', f'{wall_per_frame_s:.6g}'),
         ('realtime_factor', f'{realtime_factor:.6g}'),
     ] + [(str(k), str(v)) for k, v in extra]
+
+
+# Per State: (positions, rest lengths, values) of its last shape_values.
+_SHAPES = weakref.WeakKeyDictionary()
+
+
+def _text(value):
+    return 'nan' if value is None or not math.isfinite(value) else f'{value:.6g}'
+
+
+def shape_values(sim):
+    """The scalar shape descriptors of ``sim`` (a :class:`asagao_ros.core.Simulation`) as
+    (key, text) pairs: ``aperture`` [-] (nan for one pillar), ``diameter_m`` [m],
+    ``height_m`` [m], ``tip_curl_max_deg`` and ``tip_curl_min_deg`` [deg] (the most and
+    least curled pillar), ``energy_j`` [J] (:func:`asagao_ros.core.descriptors.describe`).
+    About 1.5 ms for the flower; reused while the state's positions and rest lengths stay
+    the same (an idle or paused frame)."""
+    state = sim.state
+    last = _SHAPES.get(state)
+    if last is not None and np.array_equal(last[0], state.positions) \
+            and np.array_equal(last[1], state.spring_rest):
+        return last[2]
+    got = descriptors.describe(sim.model, state)
+    curls = got['tip_curl_deg']
+    values = [('aperture', _text(got['aperture'])),
+              ('diameter_m', _text(got['diameter_m'])),
+              ('height_m', _text(got['height_m'])),
+              ('tip_curl_max_deg', _text(curls[-1])),
+              ('tip_curl_min_deg', _text(curls[0])),
+              ('energy_j', _text(got['energy_j']))]
+    _SHAPES[state] = (state.positions.copy(), state.spring_rest.copy(), values)
+    return values
 
 
 def build_diagnostic_array(*, node_name, values, stamp_sec, stamp_nanosec, level=None):

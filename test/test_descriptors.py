@@ -279,3 +279,55 @@ def test_one_pillar_has_no_mouth():
     got = d.describe(sim.model, sim.state)
     assert got['aperture'] is None and got['mouth_radius_m'] is None
     assert got['tip_curl_deg'] == [0.0] and got['height_m'] > 0
+
+
+# ----- where they are shown -------------------------------------------------------------
+def test_diagnostics_carry_the_scalar_descriptors_and_follow_the_positions(bloom):
+    from asagao_ros import diagnostics
+
+    def values():
+        return dict(diagnostics.status_values(bloom, None, state='running',
+                                              wall_per_frame_s=0.0, realtime_factor=0.0))
+    got = d.describe(bloom.model, bloom.state)
+    shown = values()
+    assert float(shown['aperture']) == pytest.approx(got['aperture'], rel=1e-5)
+    assert float(shown['diameter_m']) == pytest.approx(got['diameter_m'], rel=1e-5)
+    assert float(shown['height_m']) == pytest.approx(got['height_m'], rel=1e-5)
+    assert float(shown['energy_j']) == pytest.approx(got['energy_j'], rel=1e-5)
+    assert shown['tip_curl_max_deg'] == shown['tip_curl_min_deg'] == '0'
+    saved = bloom.positions.copy()
+    try:
+        # Lifting the whole flower by 1 cm keeps its shape and raises its gravity energy.
+        bloom.positions[:, 2] += 0.01
+        lifted = values()
+        assert float(lifted['height_m']) == pytest.approx(got['height_m'] + 0.01, rel=1e-5)
+        assert float(lifted['energy_j']) > float(shown['energy_j'])
+    finally:
+        bloom.positions[:] = saved
+    assert values() == shown
+
+
+def test_fade_bench_reports_descriptors_per_long_step_and_plots_them(tmp_path, ros_env):
+    import os
+    import subprocess
+    import sys
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    png = tmp_path / 'fade.png'
+    result = subprocess.run(
+        [sys.executable, os.path.join('bench', 'fade.py'), '--scene', 'pillar',
+         '--end-hours', '1', '--json', '--plot', str(png)],
+        cwd=repo, env=ros_env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report['radius_profile_heights_m'] == list(d.PROFILE_HEIGHTS_M)
+    steps = report['long_steps']
+    assert [s['hours'] for s in steps] == [0.0, 0.5, 1.0]
+    for s in steps:
+        got = s['descriptors']
+        assert got['aperture'] is None                  # one pillar has no mouth
+        assert got['tip_curl_deg'] == pytest.approx(s['pillar_curls_deg'])
+        assert got['height_m'] > 0 and got['energy_j'] > 0
+        assert len(got['radius_profile_m']) == len(d.PROFILE_HEIGHTS_M)
+    # The rib rolls in: its outline shrinks.
+    assert steps[-1]['descriptors']['diameter_m'] < steps[0]['descriptors']['diameter_m']
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
