@@ -13,10 +13,10 @@ Each descriptor is a function of its own; :func:`describe` gathers them for a
   default flower (R - T_b / 2, the middle of a pillar's inner face). A point of the mouth
   is open when the vertical ray up from it (z above the base) meets no surface triangle;
   the aperture is the open fraction of a fixed square grid of :data:`APERTURE_GRID` rays
-  across the disk's diameter (those inside the disk; 1,804 for the default grid), each
-  intersected exactly with every triangle (closed triangles: a ray through an edge is
-  blocked). 1 for an open tube whose walls never lean over the mouth, 0 for a corolla
-  closed over it. ``None`` for a scene without a tube (one pillar).
+  across the disk's diameter (the 3,228 inside the disk count), each intersected exactly
+  with every triangle (closed triangles: a ray through an edge is blocked). 1 for an open
+  tube whose walls never lean over the mouth, 0 for a corolla closed over it. ``None``
+  for a scene without a tube (one pillar).
 * ``mouth_radius_m`` [m]: that disk's radius (constant for a model: the base is fixed).
 * ``diameter_m`` [m]: **corolla diameter**, the largest horizontal distance between two
   points of the surface: the diameter of the flower's outline seen from above (the
@@ -33,13 +33,14 @@ Each descriptor is a function of its own; :func:`describe` gathers them for a
   are interchangeable): :func:`.audit.pillar_curls_deg`, the same definition as the
   atlas, fig9 and the benches, positive when the tip rolls toward the axis.
 * ``energy_j`` [J]: total energy, the springs' elastic energy at the state's rest lengths
-  (:func:`.kernels.spring_energy`) plus gravity's, sum m g z (z from the base plane), as
+  (:func:`.kernels.spring_energy`) plus gravity's, sum m g z (z = 0 at the base), as
   :meth:`.simulation.Simulation.energy`. ``None`` when only positions are given and no
   rest lengths.
 
-Cost on the default 1,050-node flower: about 1-2 ms in all (measured in
-msg_docs/measurements.md's way, ``bench`` not needed): the topology's edges, outlines and
-the ray grid are computed once per model and kept (:func:`prepare`).
+Cost on the default 1,050-node flower: about 1.2 ms at the bloom and 1.5 ms curled at 5 h
+(of which the aperture 0.1-0.4 ms, the curl 0.4-0.8 ms); the surface's edges and the mouth
+are computed once per model and kept (:func:`prepare`). The aperture and the profile are
+Numba kernels (compiled once, cached on disk like the core's).
 """
 import math
 import weakref
@@ -53,7 +54,7 @@ from . import topology as topo
 from .kernels import spring_energy
 
 # Rays across the mouth's diameter (a square grid, cell centres; those inside the disk
-# count): the aperture's resolution is one ray's share, 1 / 1,804.
+# count): the aperture's resolution is one ray's share, 1 / 3,228.
 APERTURE_GRID = 64
 # Heights above the base [m] of the radius profile: the flower's pillars are 60 mm tall
 # upright, so nothing of the default flower lies above the last one.

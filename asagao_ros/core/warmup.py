@@ -8,10 +8,10 @@ cached on disk (``cache=True``). :func:`warm` therefore runs a tiny scene of eac
 bench takes: the bloom relaxation, a long step of each solver (``dynamics``,
 ``quasistatic``, ``newton``, the latter with banded and with sparse factors) played in slices by the :class:`~.player.Player`, a gamma
 change (the stability bound), and every measure (energy, residual, the audit's crossings,
-inverted cells and curl, penetrations, wilt). The tiny scenes bloom in a temporary folder,
-so they leave nothing in the bloom cache. With ``configs`` it then builds those scenes
-too, which stores their bent pillars in the bloom cache (:func:`.model.bloom_cache_dir`)
-where the first real start finds them.
+inverted cells and curl, penetrations, wilt, the shape descriptors). The tiny scenes bloom
+in a temporary folder, so they leave nothing in the bloom cache. With ``configs`` it then
+builds those scenes too, which stores their bent pillars in the bloom cache
+(:func:`.model.bloom_cache_dir`) where the first real start finds them.
 
 ROS-free; the Makefile calls it after installing the package.
 """
@@ -24,6 +24,7 @@ import tempfile
 import time
 
 from . import newton, parameters
+from .descriptors import describe
 from .player import Player
 from .model import bloom_cache_key, build_model
 from .simulation import SOLVERS, SimConfig, Simulation
@@ -95,6 +96,7 @@ def _exercise(sim):
     sim.penetrations()
     sim.node_wilt()
     sim.tip_metrics()
+    describe(sim.model, sim.state)   # the shape descriptors (/diagnostics, benches)
 
 
 def warm(configs=(), *, log=None):
