@@ -187,8 +187,8 @@ class Distance:
 def compare(a, b, *, rng=0, names=None):
     """Per descriptor of ``names`` (default: those of both ``a`` and ``b``, dicts of
     :func:`samples`), the :class:`Distance` between the two ensembles, BH-corrected over
-    the descriptors compared. Non-finite values (a height nothing reaches) are left out;
-    a descriptor with fewer than 2 finite values in either is skipped."""
+    the descriptors compared. Non-finite values are left out; a descriptor with fewer
+    than 2 finite values in either, or one and the same constant in both, is skipped."""
     names = sorted(set(a) & set(b)) if names is None else names
     rows, pvalues = [], []
     for i, name in enumerate(names):
@@ -196,6 +196,8 @@ def compare(a, b, *, rng=0, names=None):
         y = b[name][np.isfinite(b[name])]
         if x.size < 2 or y.size < 2:
             continue
+        if np.ptp(x) == 0 and np.ptp(y) == 0 and x[0] == y[0]:
+            continue  # one constant in both (the mouth's radius, r(z) above the flower)
         low, high = bootstrap_interval(x, y, wasserstein1, rng=rng + i)
         rows.append([name, wasserstein1(x, y), low, high, ks_pvalue(x, y), x.size, y.size])
         pvalues.append(rows[-1][4])
