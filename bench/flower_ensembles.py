@@ -253,6 +253,31 @@ def summary_table(rows, hour):
     return lines
 
 
+README_ROWS = ('noise floor', 'newton 1e-7 N (default)', 'newton 1e-4 N', 'newton 1e-6 N',
+               'newton 1e-8 N', 'newton, 1 h long steps', 'newton, D 10',
+               'dynamics (defaults)', 'preset paper', 'preset fast', 'preset live')
+
+
+def readme_table(rows, quick):
+    """The README's compact table at the last compare time: the rows a user picks from,
+    W1 without intervals (msg_docs/tradeoff.md has them)."""
+    hour = max(compare_hours(quick))
+    lines = [f'| flower, {hour:g} h, over seeds | seeds | wall s (median) | crossings / '
+             'inverted | W1 aperture | W1 diameter mm | W1 height mm | W1 top curl deg '
+             '| verdict |', '|---|---:|---:|---:|---:|---:|---:|---:|---|']
+    for r in rows:
+        if not any(r['label'].startswith(k) for k in README_ROWS):
+            continue
+        cells = []
+        for name, scale, _ in KEY_DESCRIPTORS:
+            d = r['distances'].get(hour, {}).get(name)
+            cells.append('-' if d is None else _fmt(d['w1'] * scale, 2))
+        wall = '-' if r['knob'] == 'floor' else _fmt(r['wall_s'])
+        lines.append(f"| {r['label']} | {r['seeds']} | {wall} | {r['crossings_max']} / "
+                     f"{r['inverted_max']} | " + ' | '.join(cells) + f' | {verdict(r)} |')
+    return lines
+
+
 def markdown(rows, quick):
     """The flower's section of msg_docs/tradeoff.md."""
     hours = compare_hours(quick)
