@@ -188,7 +188,8 @@ def test_curls_come_sorted_whatever_pillar_has_them():
 # ----- the real flower ----------------------------------------------------------------
 @pytest.fixture(scope='module')
 def bloom():
-    return Simulation(SimConfig())
+    # The symmetric bloom (variation 0): the 72 deg turn test maps it onto itself.
+    return Simulation(SimConfig(variation=0.0))
 
 
 def test_the_bloom_is_open_tall_and_wide_with_no_curl(bloom):
