@@ -20,7 +20,7 @@ VENV_FLAGS :=
 endif
 STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py setup.cfg | sha1sum | cut -c1-12)
 
-.PHONY: venv test run bench bench-peers tradeoff atlas pictures fade-pictures day-pictures fig9 clean
+.PHONY: venv test run bench bench-peers tradeoff atlas convergence pictures fade-pictures day-pictures fig9 clean
 
 # A rerun reuses the virtualenv; it is rebuilt only when the pins or the package's set-up
 # (setup.py, setup.cfg: its console scripts) change.
@@ -78,6 +78,7 @@ bench: venv
 	$(PY) bench/render.py
 	$(PY) bench/fig9.py
 	$(PY) bench/tradeoff.py
+	$(PY) bench/convergence.py
 	$(PY) bench/live.py
 	$(PY) bench/sweep_scaling.py
 	$(PY) bench/day.py
@@ -99,12 +100,17 @@ fig9: venv
 day-pictures: venv
 	$(PY) -m asagao_ros.frames --params params/day.yaml --output-dir msg_docs/img/day --hours=-2,-1,0,2.5,5 --montage day.png
 
-# The fading atlas (msg_docs/atlas.md, img/atlas-*.png): the 6 x 4 gamma_i x gamma_o grid
-# of the pillar and the flower at the rest state, one Dask worker per core, cached by
-# content (151 s on 2 cores of the AMD EPYC the first time, 2026-12-17; a rerun computes only
-# what changed).
+# The fading atlas (msg_docs/atlas.md, img/atlas-*.png): gamma_i x gamma_o at the rest
+# state, the pillar on a 6 x 4 grid (one fade a cell: it has no natural variation), the
+# flower on 6 x 2 with each cell over 8 seeds of its natural variation; one Dask worker
+# per core, cached by content (a rerun computes only what changed).
 atlas: venv
-	nice -n 10 $(PY) -m asagao_ros.atlas --scene both --grid 6x4
+	nice -n 10 $(PY) -m asagao_ros.atlas --scene both --grid 6x4 --flower-grid 6x2 --seeds 8
+
+# Per-seed convergence: how far a 10x tighter tolerance moves one seed's 5 h shape, over
+# natural-variation amplitudes (the 2 % fades are the trade table's, from its cache).
+convergence: venv
+	$(PY) bench/convergence.py
 
 # The core's short step against NumPy and Warp, and its IPC contact against IPC Toolkit
 # (bench-only extras, pinned).

@@ -19,7 +19,7 @@ import sys
 import numpy as np
 
 import _common  # noqa: F401  (the repository on sys.path)
-import flower_ensembles
+import _flower_ensembles as flower_ensembles
 
 from asagao_ros import ensemble, sweep  # noqa: E402
 

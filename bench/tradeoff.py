@@ -14,7 +14,7 @@ time is the stepping only, the median of ``--repeats`` runs for settings under 5
 The whole flower buckles from its symmetric saddle, so each of its settings is an
 ensemble over seeds of the natural variation, compared with a reference ensemble as
 distributions of the shape descriptors, against the noise floor of two reference
-ensembles (:mod:`flower_ensembles`; ``--quick``: 4 seeds to 1 h). Knobs: the solver
+ensembles (:mod:`_flower_ensembles`; ``--quick``: 4 seeds to 1 h). Knobs: the solver
 (newton / dynamics), the residual tolerance, the long step, tau, delta_x, resolution D,
 collision scope (none / tips_first / all), the paper's axis window against the grid, the
 fixed lower half (pillar), and the presets of ``params/``. Scene costs: a garden of N
@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import _common
-import flower_ensembles
+import _flower_ensembles as flower_ensembles
 import reference
 
 from asagao_ros import sweep  # noqa: E402

@@ -1,4 +1,4 @@
-"""The flower's speed against accuracy, measured on distributions (part of bench/tradeoff.py).
+"""The flower's speed against accuracy, measured on distributions (the flower part of bench/tradeoff.py; a module, not a benchmark).
 
 The whole flower buckles from a five-fold symmetric saddle: one fade is one draw, and
 its rest state says nothing about a setting's accuracy. So every setting fades the
@@ -63,34 +63,45 @@ def _newton(label, tolerance_n, seeds=FEW_SEEDS, **more):
                               max_short_steps=2000, **more), seeds=seeds)
 
 
-def _dynamics(label, knob, **more):
-    return FlowerSetting(label, knob, dict(solver='dynamics', **more))
+def _dynamics(label, knob, seeds=SEEDS, **more):
+    return FlowerSetting(label, knob, dict(solver='dynamics', **more), seeds=seeds)
+
+
+# The paper's stability rule (delta_x 1e-6 m) on a flower with natural variation does not
+# come to rest from the fifth long step on: its node-face contacts chatter and every long
+# step runs to the 200,000-step cap (measured, seed 0: 80-106 s a long step, 531 s a
+# fade). Its rows are capped at DYNAMICS_CAP short steps a long step, over DYNAMICS_SEEDS
+# seeds, and say so; the knobs that only vary that method (tau, collision scope, the
+# axis window) are measured on the pillar.
+DYNAMICS_CAP = 20_000
+DYNAMICS_SEEDS = 6
 
 
 def settings(quick, preset_setting):
-    """The flower's rows: the rest state (default) at four tolerances, two long-step
-    lengths and D 10; the paper's dynamics with one knob changed; the presets."""
+    """The flower's rows: the rest state (default) at four tolerances, 1 h long steps and
+    D 10; the paper's dynamics (capped, see DYNAMICS_CAP); the presets."""
     default = SimConfig().residual_tolerance_n
     rows = [_newton('newton 1e-7 N (default)', default, seeds=SEEDS)]
     if quick:
-        return rows + [_dynamics('dynamics (defaults)', 'baseline')]
+        return rows + [_dynamics('dynamics, delta_x 1e-5 m', 'delta_x', delta_x_m=1e-5)]
     rows += [
         _newton('newton 1e-4 N', 1e-4), _newton('newton 1e-6 N', 1e-6),
         _newton('newton 1e-8 N', 1e-8),
         _newton('newton, 1 h long steps', default, long_step_h=1.0),
         _newton('newton, D 10', default, sections=10),
-        _dynamics('dynamics (defaults)', 'baseline'),
-        _dynamics('delta_x 1e-5 m', 'delta_x', delta_x_m=1e-5),
-        _dynamics('tau 0.2 ms', 'tau', tau_s=2e-4),
-        _dynamics('tau 0.5 ms', 'tau', tau_s=5e-4),
-        _dynamics('collision none', 'collision', collision_scope='none'),
-        _dynamics('collision tips_first', 'collision', collision_scope='tips_first'),
-        _dynamics('axis window (paper)', 'axis_window', axis_window=True),
+        _dynamics(f'dynamics (defaults), capped at {DYNAMICS_CAP:,}', 'baseline',
+                  seeds=DYNAMICS_SEEDS, max_short_steps=DYNAMICS_CAP),
     ]
     for name in ('paper', 'accurate', 'fast', 'live'):
         s = preset_setting(name)
-        seeds = FEW_SEEDS if s.overrides.get('solver', 'newton') == 'newton' else SEEDS
-        rows.append(FlowerSetting(s.label, 'preset', s.overrides, preset=name, seeds=seeds))
+        overrides = dict(s.overrides)
+        label = s.label
+        seeds = FEW_SEEDS if overrides.get('solver', 'newton') == 'newton' else SEEDS
+        if overrides.get('solver') == 'dynamics' and overrides.get('delta_x_m', 1e-6) < 1e-5:
+            overrides['max_short_steps'] = DYNAMICS_CAP
+            label += f', capped at {DYNAMICS_CAP:,}'
+            seeds = DYNAMICS_SEEDS
+        rows.append(FlowerSetting(label, 'preset', overrides, preset=name, seeds=seeds))
     return rows
 
 
@@ -255,7 +266,7 @@ def summary_table(rows, hour):
 
 README_ROWS = ('noise floor', 'newton 1e-7 N (default)', 'newton 1e-4 N', 'newton 1e-6 N',
                'newton 1e-8 N', 'newton, 1 h long steps', 'newton, D 10',
-               'dynamics (defaults)', 'preset paper', 'preset fast', 'preset live')
+               'dynamics', 'preset paper', 'preset fast', 'preset live')
 
 
 def readme_table(rows, quick):
