@@ -102,10 +102,10 @@ day-pictures: venv
 
 # The fading atlas (msg_docs/atlas.md, img/atlas-*.png): gamma_i x gamma_o at the rest
 # state, the pillar on a 6 x 4 grid (one fade a cell: it has no natural variation), the
-# flower on 6 x 2 with each cell over 8 seeds of its natural variation; one Dask worker
+# flower on 3 x 2 with each cell over 8 seeds of its natural variation; one Dask worker
 # per core, cached by content (a rerun computes only what changed).
 atlas: venv
-	nice -n 10 $(PY) -m asagao_ros.atlas --scene both --grid 6x4 --flower-grid 6x2 --seeds 8
+	nice -n 10 $(PY) -m asagao_ros.atlas --scene both --grid 6x4 --flower-grid 3x2 --seeds 8
 
 # Per-seed convergence: how far a 10x tighter tolerance moves one seed's 5 h shape, over
 # natural-variation amplitudes (the 2 % fades are the trade table's, from its cache).

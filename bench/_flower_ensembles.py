@@ -273,9 +273,10 @@ def readme_table(rows, quick):
     """The README's compact table at the last compare time: the rows a user picks from,
     W1 without intervals (msg_docs/tradeoff.md has them)."""
     hour = max(compare_hours(quick))
-    lines = [f'| flower, {hour:g} h, over seeds | seeds | wall s (median) | crossings / '
-             'inverted | W1 aperture | W1 diameter mm | W1 height mm | W1 top curl deg '
-             '| verdict |', '|---|---:|---:|---:|---:|---:|---:|---:|---|']
+    lines = [f'| flower, {hour:g} h, over seeds | seeds | wall s (median) | Newton its / '
+             'short steps | crossings / inverted | W1 aperture | W1 diameter mm | W1 height '
+             'mm | W1 top curl deg | verdict |',
+             '|---|---:|---:|---:|---:|---:|---:|---:|---:|---|']
     for r in rows:
         if not any(r['label'].startswith(k) for k in README_ROWS):
             continue
@@ -284,7 +285,8 @@ def readme_table(rows, quick):
             d = r['distances'].get(hour, {}).get(name)
             cells.append('-' if d is None else _fmt(d['w1'] * scale, 2))
         wall = '-' if r['knob'] == 'floor' else _fmt(r['wall_s'])
-        lines.append(f"| {r['label']} | {r['seeds']} | {wall} | {r['crossings_max']} / "
+        lines.append(f"| {r['label']} | {r['seeds']} | {wall} | {_fmt(r['steps'])} | "
+                     f"{r['crossings_max']} / "
                      f"{r['inverted_max']} | " + ' | '.join(cells) + f' | {verdict(r)} |')
     return lines
 
@@ -306,7 +308,10 @@ def markdown(rows, quick):
              'inverted cells: the most at any long step of any seed, and (in brackets) '
              'how many seeds had any. `seed RMS`: per seed, the node-wise RMS distance at '
              f'{last:g} h to the same seed\'s reference (the median over the seeds): how far '
-             'the setting moves one flower, which the distributions do not need to be small.',
+             'the setting moves one flower, which the distributions do not need to be small. '
+             'The rows\' fades ran one after another in one sweep on a shared machine whose '
+             'load changed over it, so wall times of different rows are not side by side; '
+             'the Newton iterations (or short steps) are the cost without the load.',
              '', f'### at {last:g} h', '']
     lines += summary_table(rows, last)
     lines += ['', '| setting | solver | Newton its / short steps (median) | at rest (seeds) '
@@ -337,10 +342,11 @@ def markdown(rows, quick):
 
 
 def plot_panel(ax, rows, quick):
-    """Wall time against the W1 of the most curled petal's curl at the last compare time,
-    with its interval; the noise floor as a band."""
+    """Wall time against the W1 of the mouth aperture (what a user sees first: how open
+    the faded flower is) at the last compare time, with its interval; the noise floor as
+    a band."""
     hour = max(compare_hours(quick))
-    name = 'tip_curl_deg[4]'
+    name = 'aperture'
     floor = next((r for r in rows if r['knob'] == 'floor'), None)
     if floor is not None and name in floor['distances'].get(hour, {}):
         d = floor['distances'][hour][name]
@@ -353,8 +359,8 @@ def plot_panel(ax, rows, quick):
         color = 'tab:red' if r['preset'] else ('tab:purple' if r['solver'] == 'newton'
                                                else 'tab:blue')
         marker = '^' if r['solver'] == 'newton' else 'o'
-        y = max(d['w1'], 1e-2)
-        ax.errorbar(r['wall_s'], y, yerr=[[y - max(d['low'], 1e-2)], [max(d['high'] - y, 0)]],
+        y = max(d['w1'], 1e-3)
+        ax.errorbar(r['wall_s'], y, yerr=[[y - max(d['low'], 1e-3)], [max(d['high'] - y, 0)]],
                     fmt=marker, color=color, ms=5, capsize=2, zorder=3,
                     mfc='white' if r['told_apart'] else color)
         ax.annotate(r['label'], (r['wall_s'], y), fontsize=7, xytext=(4, 3),
@@ -362,7 +368,7 @@ def plot_panel(ax, rows, quick):
     ax.set_xscale('log')
     ax.set_yscale('log')
     ax.set_xlabel('wall time of one fade, median over seeds [s]')
-    ax.set_ylabel(f'W1 of the most curled petal\'s curl at {hour:g} h [deg]')
+    ax.set_ylabel(f'W1 of the mouth aperture at {hour:g} h [-]')
     ax.set_title('flower over seeds: triangles newton, circles dynamics, red presets; '
                  'hollow = told apart from the reference', fontsize=8)
     ax.grid(True, which='both', alpha=0.3)

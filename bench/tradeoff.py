@@ -310,7 +310,8 @@ def write_readme(flower, quick, meta, path):
             f"natural variation, each setting against the reference ensemble (every long "
             f"step at rest to 1e-9 N): the Wasserstein-1 distance of what a user sees, the "
             f"first row the noise floor (a second reference ensemble). {meta['cpu']}, "
-            'each fade on one core of 2 shared ones.', '']
+            'each fade on one core of 2 shared ones whose load changed over the sweep: '
+            'compare costs by iterations.', '']
     body += flower_ensembles.readme_table(flower, quick)
     text = text[:a] + '\n'.join(body) + '\n\n' + text[b:]
     with open(path, 'w', encoding='utf-8') as f:
