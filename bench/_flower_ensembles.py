@@ -180,17 +180,23 @@ def analyse(rows, fades, quick):
     ref_samples = {h: ensemble.samples(ref, h) for h in hours}
     named = [('noise floor: reference, other seeds', None, ref2)] + \
         [(r.label, r, fades[r.label]) for r in rows]
-    out = []
-    for label, row, results in named:
-        good = [r for r in results if 'error' not in r]
-        errors = [str(r['error']) for r in results if 'error' in r]
-        per_hour = {}
-        worst_q = 1.0
+
+    def min_q(good):
+        worst, per_hour = 1.0, {}
         for h in hours:
             dist = ensemble.compare(ensemble.samples(good, h), ref_samples[h])
             per_hour[h] = {d.name: d.as_dict() for d in dist}
             if dist:
-                worst_q = min(worst_q, min(d.q for d in dist))
+                worst = min(worst, min(d.q for d in dist))
+        return worst, per_hour
+
+    out = []
+    for label, row, results in named:
+        good = [r for r in results if 'error' not in r]
+        errors = [str(r['error']) for r in results if 'error' in r]
+        worst_q, per_hour = min_q(good)
+        # Does a smaller ensemble give the same verdict? The first FEW_SEEDS seeds alone.
+        few_q = min_q(good[:FEW_SEEDS])[0] if len(good) > FEW_SEEDS else math.nan
         walls = [float(np.median(r['walls_s'])) for r in good]
         rms = []  # results and ref2 are both in seed order 0, 1, ...
         for r, seed in zip(results, range(len(results))):
@@ -212,7 +218,7 @@ def analyse(rows, fades, quick):
             'inverted_seeds': sum(int(np.max(r['inverted_cells']) > 0) for r in good),
             'at_rest': sum(int(np.all(r['settled'])) for r in good),
             'distances': per_hour, 'min_q': worst_q,
-            'told_apart': worst_q < Q_LEVEL,
+            'told_apart': worst_q < Q_LEVEL, 'min_q_few': few_q,
             'seed_rms_mm': float(np.median(rms)) if rms and row is not None
             and row.overrides.get('sections', 20) == 20 else math.nan,
         })
@@ -319,6 +325,14 @@ def markdown(rows, quick):
     for r in rows:
         lines.append(f"| {r['label']} | {r['solver']} | {_fmt(r['steps'])} | "
                      f"{r['at_rest']}/{r['seeds']} | {_fmt(r['seed_rms_mm'])} |")
+    checked = [r for r in rows if r['knob'] != 'floor' and math.isfinite(r['min_q_few'])]
+    if checked:
+        same = [r for r in checked if (r['min_q_few'] < Q_LEVEL) == r['told_apart']]
+        lines += ['', f'Fewer seeds: the rows of {SEEDS} seeds judged on their first '
+                  f'{FEW_SEEDS} seeds alone get the same verdict in {len(same)} of '
+                  f'{len(checked)} (' + '; '.join(
+                      f"{r['label']}: min q {_fmt(r['min_q_few'], 2)}" for r in checked)
+                  + f'), which is why the dearer newton rows run {FEW_SEEDS} seeds.']
     for h in hours:
         if h == last:
             continue
