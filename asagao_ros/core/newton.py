@@ -852,7 +852,8 @@ def _one_blas_thread():
 def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force, *,
                      residual_tolerance_n, max_iterations, d_hat_m, barrier_stiffness,
                      volume_activation, volume_stiffness_pa, floor_z_m=0.0, max_move_m,
-                     project_springs=False, record_energy=False, lists=None, mu=0.0):
+                     project_springs=False, record_energy=False, lists=None, mu=0.0,
+                     on_iteration=None):
     """Move the free nodes of ``x`` [node_count, 3] m (in place) to the rest state at
     ``spring_rest`` [m] by Newton's method (see the module docstring).
 
@@ -867,6 +868,9 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
     d_hat) and ``mu`` [N/m] continue a capped solve where it stopped (its report's
     ``lists`` and ``mu``): a solve cut into slices keeps its shift and its candidates
     instead of restarting both (a broad phase, ~0.1 s on the flower, per slice).
+    ``on_iteration``: called with no argument after every iteration (an iteration
+    boundary); a true return ends the solve there, as the iteration cap would (a live
+    node's stepper hands over requests there). None changes nothing of the solve.
     Raises FloatingPointError on a non-finite state or a Hessian that no shift up to
     MU_CEILING (or HESSIAN_ROUNDOFF of its largest barrier block entry) makes definite.
     """
@@ -878,13 +882,14 @@ def solve_rest_state(x, problem, spring_i, spring_j, spring_k, spring_rest, grav
                       volume_activation=volume_activation,
                       volume_stiffness_pa=volume_stiffness_pa, floor_z_m=floor_z_m,
                       max_move_m=max_move_m, project_springs=project_springs,
-                      record_energy=record_energy, lists=lists, mu=mu)
+                      record_energy=record_energy, lists=lists, mu=mu,
+                      on_iteration=on_iteration)
 
 
 def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force, *,
            residual_tolerance_n, max_iterations, d_hat_m, barrier_stiffness,
            volume_activation, volume_stiffness_pa, floor_z_m, max_move_m, project_springs,
-           record_energy, lists, mu):
+           record_energy, lists, mu, on_iteration):
     start = time.perf_counter()
     energy = _Energy(problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
                      d_hat=d_hat_m, kappa=barrier_stiffness,
@@ -971,6 +976,8 @@ def _solve(x, problem, spring_i, spring_j, spring_k, spring_rest, gravity_force,
             mu = min(MU_CEILING, max(MU_FLOOR, mu * 10.0))
         if flat >= STALL_STEPS:
             stalled = True
+            break
+        if on_iteration is not None and on_iteration():
             break
     if not np.all(np.isfinite(x)):
         raise FloatingPointError('the rest-state solve produced non-finite positions')

@@ -19,7 +19,8 @@ configuration and on how many working frames it has run:
 
 The slices are the same in every run on purpose: each entry into the core rebuilds the
 collision candidate lists, so slicing by wall time (as the node once did) makes two runs
-take different paths. ``lag_h`` is how far the target has run past the plant time of the
+take different paths. (A live node ends a slice early, at a Newton iteration boundary,
+only to apply a request: ``on_iteration``.) ``lag_h`` is how far the target has run past the plant time of the
 long step shown (0 while the player keeps up).
 """
 import dataclasses
@@ -37,16 +38,20 @@ class Player:
     ``steps_per_frame``: short steps (or Newton / L-BFGS iterations) of one frame, >= 1.
     ``max_short_steps``: cap on one long step's steps over all its frames (default the
     core's ``max_short_steps``, read at each long step). ``end_time_h``: plant time never
-    passes it (default: no end).
+    passes it (default: no end). ``on_iteration``: called at every solver iteration
+    boundary inside a frame (Newton only); a true return ends the frame's slice there, and
+    the next frame continues the long step (a live node hands requests over there).
     """
 
-    def __init__(self, sim, *, steps_per_frame, max_short_steps=None, end_time_h=math.inf):
+    def __init__(self, sim, *, steps_per_frame, max_short_steps=None, end_time_h=math.inf,
+                 on_iteration=None):
         self.sim = sim
         self.steps_per_frame = int(steps_per_frame)
         if self.steps_per_frame < 1:
             raise ValueError(f'steps_per_frame must be >= 1, got {steps_per_frame!r}')
         self.max_short_steps = max_short_steps
         self.end_time_h = float(end_time_h)
+        self.on_iteration = on_iteration
         self.target_h = sim.plant_time_h
         self._reports = []          # the slices of the current long step
         self._done = True           # the current long step has settled (or hit its cap)
@@ -124,7 +129,8 @@ class Player:
     def _slice(self, hours):
         done_steps = sum(r.short_steps for r in self._reports)
         steps = max(1, min(self.steps_per_frame, self._cap() - done_steps))
-        report = self.sim.long_step(hours, max_short_steps=steps)
+        report = self.sim.long_step(hours, max_short_steps=steps,
+                                    on_iteration=self.on_iteration)
         self._reports.append(report)
         self.frames += 1
         total = done_steps + report.short_steps

@@ -64,12 +64,14 @@ def default_long_step_h(state):
     return float(cfg.long_step_h)
 
 
-def step(model, state, hours=None, *, max_short_steps=None):
+def step(model, state, hours=None, *, max_short_steps=None, on_iteration=None):
     """Advance ``state``'s plant time by ``hours`` [h] (default :func:`default_long_step_h`),
     contract, and bring the scene to rest with the configured ``solver``: Newton until the
     largest net force is below ``residual_tolerance_n``, the paper's short steps until
     every node moves less than ``delta_x_m``, or the quasi-static solve to the residual.
     ``max_short_steps`` (default the config's) caps the short steps or solver iterations.
+    ``on_iteration``: Newton's iteration-boundary callback (:func:`newton_solve`); the
+    other solvers run their iterations in one call and do not call it.
 
     Returns a :class:`LongStepReport`. A non-finite state raises FloatingPointError.
     """
@@ -85,20 +87,22 @@ def step(model, state, hours=None, *, max_short_steps=None):
     update_rest_lengths(model, state)
     if cfg.solver == 'newton':
         return newton_solve(model, state, max_iterations=max_short_steps,
-                            continuing=dt == 0.0)
+                            continuing=dt == 0.0, on_iteration=on_iteration)
     if cfg.solver == 'quasistatic':
         return quasistatic_solve(model, state, max_iterations=max_short_steps)
     return dynamics_relax(model, state, max_short_steps=max_short_steps)
 
 
 def newton_solve(model, state, *, max_iterations=None, residual_tolerance_n=None,
-                 record_energy=False, continuing=False):
+                 record_energy=False, continuing=False, on_iteration=None):
     """Solve the rest state at ``state``'s rest lengths by Newton
     (:func:`newton.solve_rest_state`), warm-started from its positions; a capped solve
     continues where it stopped on the next call. ``short_steps`` of the report counts
     Newton iterations. ``record_energy`` keeps E after each iteration in
     ``state.last_energies_j`` [J]. The candidate lists carry over between calls (while
-    d_hat stays); the shift too when ``continuing`` the same long step."""
+    d_hat stays); the shift too when ``continuing`` the same long step.
+    ``on_iteration`` is called after every iteration; a true return ends the solve there
+    (:func:`newton.solve_rest_state`), a capped solve that the next call continues."""
     cfg = state.config
     lists, mu = state.newton_carry
     if lists is not None and lists.d_hat != cfg.barrier_distance_m:
@@ -112,7 +116,8 @@ def newton_solve(model, state, *, max_iterations=None, residual_tolerance_n=None
         state.positions, state.moves.rest_problem, model.spring_i[active],
         model.spring_j[active], model.spring_k[active], state.spring_rest[active],
         model.gravity_force, residual_tolerance_n=tol, max_iterations=cap,
-        record_energy=record_energy, lists=lists, mu=mu, **newton_options(cfg))
+        record_energy=record_energy, lists=lists, mu=mu, on_iteration=on_iteration,
+        **newton_options(cfg))
     state.newton_carry = (report.lists, report.mu)
     state.velocities[:] = 0.0
     state.contact_flags = np.zeros(model.topology.node_count, dtype=np.int8)
@@ -266,9 +271,10 @@ class Simulation:
         """Set the rest lengths for the current plant time (:func:`.state.update_rest_lengths`)."""
         update_rest_lengths(self.model, self.state)
 
-    def long_step(self, hours=None, *, max_short_steps=None):
+    def long_step(self, hours=None, *, max_short_steps=None, on_iteration=None):
         """Advance plant time by ``hours`` [h] and bring the scene to rest (:func:`step`)."""
-        return step(self.model, self.state, hours, max_short_steps=max_short_steps)
+        return step(self.model, self.state, hours, max_short_steps=max_short_steps,
+                    on_iteration=on_iteration)
 
     def solve_rest_newton(self, *, max_iterations=None, residual_tolerance_n=None,
                           record_energy=False, continuing=False):
