@@ -13,14 +13,26 @@ mesh's plant time is behind the clock).
 A frame's work is counted in short steps, never in wall time, so two runs with the same
 parameters (and the same parameter changes and service calls after the same frames) go
 through the same states and publish identical meshes at identical plant times; a slow
-machine only shows them later (a larger lag). And because a frame's work is bounded, the
-single-threaded executor answers parameter sets and service calls between frames.
+machine only shows them later (a larger lag).
+
+Two threads: the executor's (timer, parameter and service callbacks) and the stepper's,
+which runs the frames (the solver, publishing). One Newton iteration of the flower takes
+20-400 ms, so a request must not wait for a frame: the executor thread checks it and
+answers at once, and hands the change to the stepper as an operation on a queue. The
+stepper applies queued operations between frames, and a queued operation ends the
+frame's Newton slice at the next iteration boundary (``Player(on_iteration=...)``), so a
+change takes effect there, not after the slice or the long step. Only the stepper
+touches the Simulation and the Player (no lock around the numerics); the executor thread
+reads them. The solver's Numba kernels hold the GIL, ~35 ms at most, which bounds how
+long an answer waits for the interpreter. Nothing queued, nothing changes: the frames run
+exactly as before.
 
 Interface (all relative to the node, so two flowers run side by side under different
 names or namespaces): topics ``~/flower``, ``/diagnostics``; services ``~/reset``,
 ``~/pause``, ``~/step``; parameters from :mod:`asagao_ros.core.parameters`. See
 ``msg_docs/asagao_sim.md``.
 """
+import collections
 import copy
 import math
 import signal
@@ -54,6 +66,10 @@ FLOWER_QOS = topics.FLOWER_QOS
 # How long the process lingers after finishing with exit_on_finish, so that subscribers
 # (a recorder) receive the last frame [s].
 _EXIT_LINGER_S = 1.0
+# How long destroy_node waits for the stepper to end (it ends at an iteration boundary) [s].
+_STEPPER_JOIN_S = 10.0
+# Longest wait of ~/reset (a rebuild) and ~/step for the stepper to take them up [s].
+_SERVICE_WAIT_S = 60.0
 
 # Core config fields that the core reads on every call and the node may change live.
 _LIVE_CONFIG = tuple(spec.name for spec in table.PARAMETERS
@@ -101,6 +117,14 @@ class AsagaoSimulator(Node):
         self._sim = Simulation(cfg)
         self._built = cfg
         self._stable_gammas = [(cfg.gamma_inner, cfg.gamma_outer)]
+        # The stepper's own copy of the values: a change reaches it with its operation.
+        self._live = dict(self._values)
+        # Operations for the stepper (callables, run in order on its thread), and whether
+        # a frame is due; both under _wake's lock.
+        self._ops = collections.deque()
+        self._wake = threading.Condition()
+        self._frame_due = False
+        self._stopping = False
 
         self._flower_pub = self.create_publisher(Marker, topics.FLOWER, topics.FLOWER_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
@@ -109,7 +133,8 @@ class AsagaoSimulator(Node):
         self.create_service(SetBool, topics.PAUSE, self._on_pause)
         self.create_service(Trigger, topics.STEP, self._on_step)
 
-        self._paused = bool(self._values['start_paused'])
+        # Paused as requested (the executor's replies) and as the stepper runs it.
+        self._paused = self._pause_requested = bool(self._values['start_paused'])
         wait_s = self._values['wait_for_subscriber_s']
         self._wait_deadline = time.monotonic() + wait_s if wait_s > 0 else None
         self._exit_at = None
@@ -130,6 +155,81 @@ class AsagaoSimulator(Node):
             f'{(self._values["end_time_h"] - self._sim.plant_time_h) / self._values["plant_hours_per_second"]:.3g} s'
             + (' (paused)' if self._paused else ''))
         self._publish_frame()
+        self._stepper = threading.Thread(target=self._run_stepper, daemon=True,
+                                         name=f'{node_name} stepper')
+        self._stepper.start()
+
+    def destroy_node(self):
+        """Stop the stepper (at its next iteration boundary), then destroy the node."""
+        with self._wake:
+            self._stopping = True
+            self._wake.notify_all()
+        if self._stepper.is_alive() and self._stepper is not threading.current_thread():
+            self._stepper.join(timeout=_STEPPER_JOIN_S)
+        return super().destroy_node()
+
+    # ----- the stepper thread --------------------------------------------------------
+    def _request(self, op):
+        """Queue ``op`` (a callable) for the stepper: it runs between frames, and the
+        frame's solve ends at its next iteration boundary to let it in."""
+        with self._wake:
+            self._ops.append(op)
+            self._wake.notify_all()
+
+    def _request_and_wait(self, op, timeout_s):
+        """Queue ``op`` and wait until the stepper has run it; its return value."""
+        done, cancelled = threading.Event(), threading.Event()
+        box = {}
+
+        def run():
+            if cancelled.is_set():     # the caller gave up and said so
+                done.set()
+                return
+            try:
+                box['value'] = op()
+            except BaseException as err:  # handed back to the waiting callback
+                box['error'] = err
+            finally:
+                done.set()
+        self._request(run)
+        if not done.wait(timeout_s):
+            cancelled.set()
+            raise TimeoutError(f'the stepper did not take the request up in {timeout_s:g} s')
+        if 'error' in box:
+            raise box['error']
+        return box.get('value')
+
+    def _at_iteration_boundary(self):
+        # Called by the solver between iterations (on the stepper thread): a queued
+        # operation (or the end) ends the slice here; the next frame continues it.
+        return bool(self._ops) or self._stopping
+
+    def _run_stepper(self):
+        while True:
+            with self._wake:
+                while not (self._ops or self._frame_due or self._stopping):
+                    self._wake.wait()
+                if self._stopping:
+                    return
+                due, self._frame_due = self._frame_due, False
+            try:
+                self._run_ops()
+                if due:
+                    self._frame()
+            except Exception as err:  # noqa: BLE001 (the stepper must not die silently)
+                if self._stopping:
+                    return
+                self._diverged = self._dirty = True
+                self.get_logger().error(f'stepping failed: {err!r}; stepping stopped, '
+                                        'call ~/reset')
+
+    def _run_ops(self):
+        while True:
+            with self._wake:
+                if not self._ops:
+                    return
+                op = self._ops.popleft()
+            op()
 
     # ----- parameters ---------------------------------------------------------------
     def _declare_table(self):
@@ -235,86 +335,126 @@ class AsagaoSimulator(Node):
                 f'{table.TAU_LIMIT_S:g} s)')
 
     def _apply_parameters(self, parameter_list):
-        """Apply accepted values: gammas continuously, the rest from the next frame."""
-        gammas = {}
+        """Accepted values: the reply goes out at once, the stepper applies them at its
+        next iteration boundary (:meth:`_apply_live`); the frame rate here and now."""
+        changes = {}
         for param in parameter_list:
-            spec = table.PARAMETERS_BY_NAME.get(param.name)
-            if spec is None:
+            if param.name not in table.PARAMETERS_BY_NAME:
                 continue
             value = _plain(param.value)
             self._values[param.name] = value
-            if param.name in ('gamma_inner', 'gamma_outer'):
-                if value != getattr(self._sim.config, param.name):
-                    gammas[param.name] = value
-            elif param.name in _LIVE_CONFIG:
-                self._sim.config = self._sim.config.replace(**{param.name: value})
-            elif param.name == 'max_short_steps_per_frame':
-                self._player.steps_per_frame = int(value)
-            elif param.name == 'end_time_h':
-                self._player.end_time_h = float(value)
-            elif param.name == 'publish_rate_hz':
+            changes[param.name] = value
+            if param.name == 'publish_rate_hz':
                 self._timer.timer_period_ns = int(1e9 / value)
-            elif param.name in _MARKER_PARAMS:
+        if changes:
+            self._request(lambda: self._apply_live(changes))
+
+    def _apply_live(self, changes):
+        """On the stepper: gammas continuously, the rest from the next slice."""
+        gammas = {}
+        for name, value in changes.items():
+            spec = table.PARAMETERS_BY_NAME[name]
+            self._live[name] = value
+            if name in ('gamma_inner', 'gamma_outer'):
+                if value != getattr(self._sim.config, name):
+                    gammas[name] = value
+            elif name in _LIVE_CONFIG:
+                self._sim.config = self._sim.config.replace(**{name: value})
+            elif name == 'max_short_steps_per_frame':
+                self._player.steps_per_frame = int(value)
+            elif name == 'end_time_h':
+                self._player.end_time_h = float(value)
+            elif name in _MARKER_PARAMS:
                 self._dirty = True
             elif spec.apply == table.RESET:
-                self.get_logger().info(f'{param.name} = {_text(value)} takes effect on ~/reset')
+                self.get_logger().info(f'{name} = {_text(value)} takes effect on ~/reset')
         if gammas:
             try:
                 self._sim.set_gammas(**gammas)
             except ValueError as err:   # validated in on-set, so not expected
                 self.get_logger().error(f'could not apply {gammas}: {err}')
 
-    def _pending_reset(self):
-        """Reset-applied parameters whose value differs from the built scene's."""
+    def _pending_reset(self, values=None):
+        """Reset-applied parameters whose value (``values``, default the stepper's)
+        differs from the built scene's."""
+        values = self._live if values is None else values
         return [name for name in table.names(table.RESET)
                 if table.PARAMETERS_BY_NAME[name].config
-                and self._values[name] != getattr(self._built, name)]
+                and values[name] != getattr(self._built, name)]
 
     # ----- services -----------------------------------------------------------------
+    # Each checks the request and answers on the executor thread; what changes the flower
+    # runs on the stepper. ~/pause answers at once; ~/reset too unless it rebuilds (the
+    # reply says whether the core accepted the new scene); ~/step (only while paused,
+    # when the stepper is idle or settling) once it ran the long step's first slice.
     def _on_reset(self, request, response):
-        pending = self._pending_reset()
+        pending = self._pending_reset(self._values)
         if pending:
             cfg = table.config_from_values(self._values)
             try:
-                sim = Simulation(cfg)
-            except (ValueError, FloatingPointError) as err:
+                error = self._request_and_wait(lambda: self._rebuild(cfg), _SERVICE_WAIT_S)
+            except TimeoutError as err:
+                error = err
+            if error is not None:
                 response.success = False
-                response.message = (f'reset refused ({", ".join(pending)} changed): {err}; '
+                response.message = (f'reset refused ({", ".join(pending)} changed): {error}; '
                                     'the flower runs on unchanged')
                 return response
-            self._sim, self._built = sim, cfg
-            self._stable_gammas = [(cfg.gamma_inner, cfg.gamma_outer)]
             response.message = f'back to the {cfg.start}, rebuilt with the new {", ".join(pending)}'
         else:
-            self._sim.reset()
+            self._request(self._reset)
             response.message = f'back to the {self._sim.config.start}'
+        response.success = True
+        return response
+
+    def _rebuild(self, cfg):
+        """On the stepper: the scene of ``cfg`` at its start; the core's refusal, or None."""
+        try:
+            sim = Simulation(cfg)
+        except (ValueError, FloatingPointError) as err:
+            return err
+        self._stable_gammas = [(cfg.gamma_inner, cfg.gamma_outer)]
+        self._sim, self._built = sim, cfg
+        self._restart()
+        return None
+
+    def _reset(self):
+        """On the stepper: back to the start of the built scene."""
+        self._sim.reset()
+        self._restart()
+
+    def _restart(self):
         self._clear_run_state()
         self._last_tick_ns = self.get_clock().now().nanoseconds
         self._publish_frame()
-        response.success = True
-        return response
 
     def _on_pause(self, request, response):
-        was = self._paused
-        self._paused = bool(request.data)
-        if self._paused:
-            # Plant time stops where the mesh is: a clock that ran ahead is pulled back,
-            # so no further long step starts while paused (the current one still settles).
-            self._player.set_target(self._player.reached_h)
-        if self._paused and was:
-            response.message = f'already paused at plant time {self._sim.plant_time_h:.6g} h'
-        elif self._paused:
-            response.message = f'paused at plant time {self._sim.plant_time_h:.6g} h'
+        was = self._pause_requested
+        paused = self._pause_requested = bool(request.data)
+        self._request(lambda: self._set_paused(paused))
+        plant = self._sim.plant_time_h
+        if paused and was:
+            response.message = f'already paused at plant time {plant:.6g} h'
+        elif paused:
+            response.message = f'paused at plant time {plant:.6g} h'
         elif was:
-            response.message = f'running from plant time {self._sim.plant_time_h:.6g} h'
+            response.message = f'running from plant time {plant:.6g} h'
         else:
             response.message = 'already running'
         response.success = True
-        self._publish_diagnostics()
         return response
 
+    def _set_paused(self, paused):
+        """On the stepper."""
+        self._paused = paused
+        if paused:
+            # Plant time stops where the mesh is: a clock that ran ahead is pulled back,
+            # so no further long step starts while paused (the current one still settles).
+            self._player.set_target(self._player.reached_h)
+        self._publish_diagnostics()
+
     def _on_step(self, request, response):
-        if not self._paused:
+        if not self._pause_requested:
             response.success = False
             response.message = ('refused: ~/step works only while paused '
                                 '(call ~/pause with data: true first)')
@@ -323,23 +463,32 @@ class AsagaoSimulator(Node):
             response.success = False
             response.message = 'refused: the model diverged; call ~/reset'
             return response
-        hours = self._sim.default_long_step_h()
-        before = self._sim.plant_time_h
-        self._work(lambda: self._player.advance(hours))
-        self._publish_frame()
+
+        def step():
+            hours = self._sim.default_long_step_h()
+            before = self._sim.plant_time_h
+            self._work(lambda: self._player.advance(hours))
+            self._publish_frame()
+            return hours, before, self._sim.plant_time_h, self._player.settled
+        try:
+            hours, before, after, settled = self._request_and_wait(step, _SERVICE_WAIT_S)
+        except TimeoutError as err:
+            response.success = False
+            response.message = f'refused: {err}'
+            return response
         response.success = True
         response.message = (f'one long step of {hours:g} h: plant time {before:.6g} -> '
-                            f'{self._sim.plant_time_h:.6g} h'
-                            + ('' if self._player.settled else
-                               '; settling over the next frames'))
+                            f'{after:.6g} h'
+                            + ('' if settled else '; settling over the next frames'))
         return response
 
     # ----- frames -------------------------------------------------------------------
     def _clear_run_state(self):
         # A new player: the plant clock starts again at the current plant time (the
         # bloom after a reset), so the path from here depends on nothing that went before.
-        self._player = Player(self._sim, steps_per_frame=self._values['max_short_steps_per_frame'],
-                              end_time_h=self._values['end_time_h'])
+        self._player = Player(self._sim, steps_per_frame=self._live['max_short_steps_per_frame'],
+                              end_time_h=self._live['end_time_h'],
+                              on_iteration=self._at_iteration_boundary)
         self._frame_steps = 0
         self._diverged = False
         self._finished = False
@@ -381,6 +530,14 @@ class AsagaoSimulator(Node):
         return self._player
 
     def _on_frame(self):
+        # The timer (executor thread): a frame is due; the stepper runs it. A frame that
+        # takes longer than the period is followed by the next one at once.
+        with self._wake:
+            self._frame_due = True
+            self._wake.notify_all()
+
+    def _frame(self):
+        """One frame, on the stepper: advance the plant clock, step, publish."""
         start = time.perf_counter()
         now_ns = self.get_clock().now().nanoseconds
         elapsed_s = max(0.0, (now_ns - self._last_tick_ns) * 1e-9)
@@ -395,7 +552,7 @@ class AsagaoSimulator(Node):
             # The plant clock: only the target moves with ROS time; how far the mesh
             # follows it in this frame is the player's fixed amount of work.
             before = player.target_h
-            player.set_target(before + elapsed_s * self._values['plant_hours_per_second'])
+            player.set_target(before + elapsed_s * self._live['plant_hours_per_second'])
             hours = player.target_h - before
         self._realtime_factor = hours * 3600.0 / elapsed_s if elapsed_s > 0 else 0.0
         self._frame_steps = 0
@@ -430,7 +587,7 @@ class AsagaoSimulator(Node):
 
     def _update_penetrations(self):
         """Recount penetrations when due (every penetration_check_period_s of wall time)."""
-        period = self._values['penetration_check_period_s']
+        period = self._live['penetration_check_period_s']
         if period <= 0 or time.monotonic() < self._penetration_due:
             return
         self._penetration_due = time.monotonic() + period
@@ -441,13 +598,13 @@ class AsagaoSimulator(Node):
 
     def _update_finished(self):
         plant = self._sim.plant_time_h
-        end = self._values['end_time_h']
+        end = self._live['end_time_h']
         at_end = not self._diverged and self._player.at_end
         if not at_end:
             self._end_reached_at = None
         elif self._end_reached_at is None:
             self._end_reached_at = time.monotonic()
-        timeout_s = self._values['settle_timeout_s']
+        timeout_s = self._live['settle_timeout_s']
         settled = self._player.settled
         # The timeout only declares the fade finished (and lets exit_on_finish end the
         # process); the player keeps relaxing the last long step, so the path stays the same.
@@ -463,7 +620,7 @@ class AsagaoSimulator(Node):
             else:
                 self.get_logger().info(f'the fade is finished at plant time {plant:.6g} h')
         self._finished = finished
-        if finished and self._values['exit_on_finish'] and self.state == diagnostics.FINISHED \
+        if finished and self._live['exit_on_finish'] and self.state == diagnostics.FINISHED \
                 and self._exit_at is None:
             self._exit_at = time.monotonic() + _EXIT_LINGER_S
 
@@ -472,11 +629,11 @@ class AsagaoSimulator(Node):
         triangles = sim.topology.triangles
         data = marker_encoding.encode_marker(
             stamp_sec=stamp.sec, stamp_nanosec=stamp.nanosec,
-            frame_id=self._values['frame_id'], ns=self._values['marker_ns'],
-            marker_id=self._values['marker_id'],
+            frame_id=self._live['frame_id'], ns=self._live['marker_ns'],
+            marker_id=self._live['marker_id'],
             points=marker_encoding.triangle_list_points(sim.positions, triangles),
             colors=marker_encoding.fade_colors(sim.node_wilt(), triangles),
-            position=self._values['position_m'], orientation=(0.0, 0.0, 0.0, 1.0),
+            position=self._live['position_m'], orientation=(0.0, 0.0, 0.0, 1.0),
             scale=(1.0, 1.0, 1.0), color=(1.0, 1.0, 1.0, 1.0))
         self._flower_pub.publish(data)
         self._dirty = False
@@ -492,9 +649,9 @@ class AsagaoSimulator(Node):
             self._sim, report, state=self.state, wall_per_frame_s=self._wall_per_frame_s,
             realtime_factor=self._realtime_factor, penetrations=self._penetrations,
             lag_h=self._player.lag_h,
-            extra=[('end_time_h', f'{self._values["end_time_h"]:.6g}'),
+            extra=[('end_time_h', f'{self._live["end_time_h"]:.6g}'),
                    ('plant_hours_per_second',
-                    f'{self._values["plant_hours_per_second"]:.6g}'),
+                    f'{self._live["plant_hours_per_second"]:.6g}'),
                    ('short_steps_last_frame', self._frame_steps),
                    ('scene', self._sim.config.scene),
                    ('pending_on_reset', ','.join(self._pending_reset()))])

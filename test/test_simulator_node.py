@@ -123,6 +123,13 @@ class Client:
         self.executor.spin_once(timeout_sec=0.05)
 
 
+def wait_applied(client, sim, timeout=5.0, **config):
+    """Until the node's stepper has applied ``config`` to its Simulation (an accepted set
+    is answered at once and applied at the stepper's next iteration boundary)."""
+    client.spin_until(lambda: all(getattr(sim.simulation.config, k) == v
+                                  for k, v in config.items()), timeout, f'{config} applied')
+
+
 @pytest.fixture
 def harness(ros_context):
     """make(name, **params) -> (simulator node, Client), on one executor."""
@@ -240,7 +247,7 @@ def test_gamma_changes_the_evolution_side_by_side(harness):
     assert b.fqn == '/garden/flower_b'
     result, = b.set(gamma_inner=0.3)
     assert result.successful, result.reason
-    assert sim_b.simulation.config.gamma_inner == 0.3
+    wait_applied(b, sim_b, gamma_inner=0.3)
     assert b.get('gamma_inner').double_value == 0.3
     assert sim_a.simulation.config.gamma_inner == 0.7
     # One long step each (early in the fade, before any contact, so it settles quickly).
@@ -272,7 +279,7 @@ def test_parameter_validation_through_the_services(harness):
     assert result.successful, result.reason
     value = client.get('gamma_outer')
     assert value.type == ParameterType.PARAMETER_DOUBLE and value.double_value == 0.0
-    assert sim.simulation.config.gamma_outer == 0.0
+    wait_applied(client, sim, gamma_outer=0.0)
     result, = client.set(publish_rate_hz=20)
     assert result.successful, result.reason
 
@@ -323,7 +330,51 @@ def test_gamma_refused_with_the_cores_stability_reason(harness):
     assert client.get('gamma_inner').double_value == 0.7
     result, = client.set(gamma_inner=0.5)
     assert result.successful, result.reason
-    assert sim.simulation.config.gamma_inner == 0.5
+    wait_applied(client, sim, gamma_inner=0.5)
+
+
+def test_a_set_is_answered_during_a_long_step_and_applied_at_an_iteration_boundary(harness):
+    """The flower's first long step as one frame's slice (~60 Newton iterations, seconds
+    of work): a gamma set sent while it iterates is answered before the long step has
+    settled, ends the slice at the next iteration boundary (no slice of 10,000 iterations
+    runs to its end), and the new gamma is on the Simulation, and on /diagnostics, while
+    the long step still relaxes."""
+    sim, client = harness(start_paused=True, max_short_steps_per_frame=10000,
+                          end_time_h=0.5)
+    iterations = []
+    player = sim.player
+    boundary = player.on_iteration
+
+    def counted():
+        iterations.append(time.monotonic())
+        return boundary()
+    player.on_iteration = counted
+    assert client.set_paused(False).success
+    # The long step [0, 0.5 h] starts with the next frame; a few iterations into it:
+    client.spin_until(lambda: len(iterations) >= 3, 60.0, 'the solve to iterate')
+    assert not player.settled
+    n_frames = len(client.diagnostics)
+    result, = client.set(gamma_inner=0.6)
+    assert result.successful, result.reason
+    # Answered while the long step was still relaxing: its rest state is not reached and
+    # no frame of it settled has gone out.
+    at_reply = len(iterations)
+    assert not player.settled and sim.simulation.plant_time_h == 0.5
+    assert not any(d['settled'] == 'true' and float(d['plant_time_h']) == 0.5
+                   for d in client.diagnostics[n_frames:])
+    client.spin_until(lambda: client.state.get('settled') == 'true'
+                      and client.plant_time() == 0.5, 60.0, 'the long step to settle')
+    frames = [d for d in client.diagnostics[n_frames:] if float(d['plant_time_h']) == 0.5]
+    # The set took effect before the long step ended: a frame of it still relaxing
+    # already carries the new gamma (applied at an iteration boundary, not at the end).
+    assert any(d['settled'] == 'false' and float(d['gamma_inner']) == 0.6 for d in frames), \
+        frames
+    assert sim.simulation.config.gamma_inner == 0.6
+    # The set cut the slice: the long step took more than one frame's slice, though one
+    # slice could have run all of its iterations.
+    total = int(frames[-1]['short_steps'])
+    assert at_reply < total < 10000
+    assert int(frames[0]['short_steps_last_frame']) < total
 
 
 # ----- reproducible runs ----------------------------------------------------------------
@@ -483,7 +534,7 @@ def test_start_bud_set_through_the_parameter_service_plays_the_day_after_reset(h
     bud_marker, _ = marker_points(client.markers[-1])
     # The opening's long step is live, like long_step_h.
     assert client.set(opening_long_step_h=0.25)[0].successful
-    assert sim.simulation.config.opening_long_step_h == 0.25
+    wait_applied(client, sim, opening_long_step_h=0.25)
     n = len(client.diagnostics)
     assert client.set_paused(False).success
     client.spin_until(lambda: client.state.get('state') == 'finished', 30.0, 'finished')
@@ -506,6 +557,7 @@ def test_solver_switches_to_quasistatic_while_running(harness):
     sim, client = harness(scene='pillar', plant_hours_per_second=0.5, long_step_h=0.25,
                           max_short_steps_per_frame=25)
     assert client.set_paused(True).success
+    client.spin_until(lambda: client.state.get('state') == 'paused', 5.0, 'paused')
     paused_at = sim.simulation.plant_time_h
     results = client.set(solver='quasistatic', residual_tolerance_n=1e-7)
     assert all(r.successful for r in results), [r.reason for r in results]
@@ -540,8 +592,8 @@ def _wait_running(client, proc, timeout=START_TIMEOUT_S):
 
 def test_answers_within_100_ms_while_stepping(ros_env, client_context):
     """The live preset (the paper's dynamics, 25 short steps a frame, ~40 ms): every
-    parameter set and service call is answered between frames. (The default Newton
-    flower's frame is one iteration, ~0.1 s, which a request may wait for.)"""
+    parameter set and service call is answered while the stepper works (the default
+    Newton flower's latency is bench/steering.py's)."""
     context, executor = client_context
     proc = start(ros_env, 'asagao_ros.simulator_node', '--params-file', 'params/live.yaml')
     try:
