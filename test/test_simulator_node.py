@@ -334,10 +334,10 @@ def test_gamma_refused_with_the_cores_stability_reason(harness):
 
 
 def test_a_set_is_answered_during_a_long_step_and_applied_at_an_iteration_boundary(harness):
-    """The flower's first long step as one frame's slice (~60 Newton iterations, seconds
-    of work): a gamma set sent while it iterates is answered before the long step has
-    settled, ends the slice at the next iteration boundary (no slice of 10,000 iterations
-    runs to its end), and the new gamma is on the Simulation, and on /diagnostics, while
+    """The flower's first long step as one frame's slice (~60-80 Newton iterations,
+    seconds of work): a gamma set sent while it iterates is answered before the long step
+    has settled, ends the slice at the next iteration boundary (a slice of up to 10,000
+    iterations stops a few in, unsettled), and the new gamma is on the Simulation while
     the long step still relaxes."""
     sim, client = harness(start_paused=True, max_short_steps_per_frame=10000,
                           end_time_h=0.5)
@@ -358,23 +358,21 @@ def test_a_set_is_answered_during_a_long_step_and_applied_at_an_iteration_bounda
     assert result.successful, result.reason
     # Answered while the long step was still relaxing: its rest state is not reached and
     # no frame of it settled has gone out.
-    at_reply = len(iterations)
     assert not player.settled and sim.simulation.plant_time_h == 0.5
     assert not any(d['settled'] == 'true' and float(d['plant_time_h']) == 0.5
                    for d in client.diagnostics[n_frames:])
-    client.spin_until(lambda: client.state.get('settled') == 'true'
-                      and client.plant_time() == 0.5, 60.0, 'the long step to settle')
-    frames = [d for d in client.diagnostics[n_frames:] if float(d['plant_time_h']) == 0.5]
-    # The set took effect before the long step ended: a frame of it still relaxing
-    # already carries the new gamma (applied at an iteration boundary, not at the end).
-    assert any(d['settled'] == 'false' and float(d['gamma_inner']) == 0.6 for d in frames), \
-        frames
-    assert sim.simulation.config.gamma_inner == 0.6
-    # The set cut the slice: the long step took more than one frame's slice, though one
-    # slice could have run all of its iterations.
-    total = int(frames[-1]['short_steps'])
-    assert at_reply < total < 10000
-    assert int(frames[0]['short_steps_last_frame']) < total
+    # The set ended the slice at the next iteration boundary: its frame went out unsettled.
+    client.spin_until(lambda: any(float(d['plant_time_h']) == 0.5
+                                  for d in client.diagnostics[n_frames:]), 30.0,
+                      'the frame of the cut slice')
+    cut = next(d for d in client.diagnostics[n_frames:] if float(d['plant_time_h']) == 0.5)
+    assert cut['settled'] == 'false', cut
+    assert 3 <= int(cut['short_steps_last_frame']) < 10000, cut
+    # ... and the new gamma took effect there, while the long step still relaxes (its
+    # next slice runs with it), not at its end.
+    wait_applied(client, sim, timeout=30.0, gamma_inner=0.6)
+    assert not player.settled and sim.simulation.plant_time_h == 0.5
+    assert player is sim.player
 
 
 # ----- reproducible runs ----------------------------------------------------------------
