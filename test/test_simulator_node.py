@@ -499,7 +499,11 @@ def test_pause_step_reset(harness):
     n = len(client.markers)
     response = client.trigger(client.reset)
     assert response.success, response.message
-    client.spin_until(lambda: len(client.markers) > n, 5.0, 'the bloom marker')
+    # Answered at once; the stepper resets at its next iteration boundary (a frame still
+    # settling the step may go out first) and publishes the bloom's frame.
+    client.spin_until(lambda: len(client.markers) > n and client.plant_time() == 0.0, 5.0,
+                      'the bloom frame')
+    client.executor.spin_once(timeout_sec=0.05)
     assert sim.simulation.plant_time_h == 0.0
     # The bloom itself (the first mesh this client received may already be a frame into
     # the fade: one Newton iteration moves nodes up to 2 mm).
