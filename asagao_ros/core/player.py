@@ -20,8 +20,8 @@ configuration and on how many working frames it has run:
 The slices are the same in every run on purpose: each entry into the core rebuilds the
 collision candidate lists, so slicing by wall time (as the node once did) makes two runs
 take different paths. (A live node ends a slice early, at a Newton iteration boundary,
-only to apply a request: ``on_iteration``.) ``lag_h`` is how far the target has run past the plant time of the
-long step shown (0 while the player keeps up).
+only to apply a request: ``on_iteration``.) ``lag_h`` is how far the target has run past
+the plant time of the long step shown (0 while the player keeps up).
 """
 import dataclasses
 import math
