@@ -123,6 +123,13 @@ class Client:
         self.executor.spin_once(timeout_sec=0.05)
 
 
+def wait_applied(client, sim, timeout=5.0, **config):
+    """Until the node's stepper has applied ``config`` to its Simulation (an accepted set
+    is answered at once and applied at the stepper's next iteration boundary)."""
+    client.spin_until(lambda: all(getattr(sim.simulation.config, k) == v
+                                  for k, v in config.items()), timeout, f'{config} applied')
+
+
 @pytest.fixture
 def harness(ros_context):
     """make(name, **params) -> (simulator node, Client), on one executor."""
@@ -240,7 +247,7 @@ def test_gamma_changes_the_evolution_side_by_side(harness):
     assert b.fqn == '/garden/flower_b'
     result, = b.set(gamma_inner=0.3)
     assert result.successful, result.reason
-    assert sim_b.simulation.config.gamma_inner == 0.3
+    wait_applied(b, sim_b, gamma_inner=0.3)
     assert b.get('gamma_inner').double_value == 0.3
     assert sim_a.simulation.config.gamma_inner == 0.7
     # One long step each (early in the fade, before any contact, so it settles quickly).
@@ -272,7 +279,7 @@ def test_parameter_validation_through_the_services(harness):
     assert result.successful, result.reason
     value = client.get('gamma_outer')
     assert value.type == ParameterType.PARAMETER_DOUBLE and value.double_value == 0.0
-    assert sim.simulation.config.gamma_outer == 0.0
+    wait_applied(client, sim, gamma_outer=0.0)
     result, = client.set(publish_rate_hz=20)
     assert result.successful, result.reason
 
@@ -323,7 +330,49 @@ def test_gamma_refused_with_the_cores_stability_reason(harness):
     assert client.get('gamma_inner').double_value == 0.7
     result, = client.set(gamma_inner=0.5)
     assert result.successful, result.reason
-    assert sim.simulation.config.gamma_inner == 0.5
+    wait_applied(client, sim, gamma_inner=0.5)
+
+
+def test_a_set_is_answered_during_a_long_step_and_applied_at_an_iteration_boundary(harness):
+    """The flower's first long step as one frame's slice (~60-80 Newton iterations,
+    seconds of work): a gamma set sent while it iterates is answered before the long step
+    has settled, ends the slice at the next iteration boundary (a slice of up to 10,000
+    iterations stops a few in, unsettled), and the new gamma is on the Simulation while
+    the long step still relaxes."""
+    sim, client = harness(start_paused=True, max_short_steps_per_frame=10000,
+                          end_time_h=0.5)
+    iterations = []
+    player = sim.player
+    boundary = player.on_iteration
+
+    def counted():
+        iterations.append(time.monotonic())
+        return boundary()
+    player.on_iteration = counted
+    assert client.set_paused(False).success
+    # The long step [0, 0.5 h] starts with the next frame; a few iterations into it:
+    client.spin_until(lambda: len(iterations) >= 3, 60.0, 'the solve to iterate')
+    assert not player.settled
+    n_frames = len(client.diagnostics)
+    result, = client.set(gamma_inner=0.6)
+    assert result.successful, result.reason
+    # Answered while the long step was still relaxing: its rest state is not reached and
+    # no frame of it settled has gone out.
+    assert not player.settled and sim.simulation.plant_time_h == 0.5
+    assert not any(d['settled'] == 'true' and float(d['plant_time_h']) == 0.5
+                   for d in client.diagnostics[n_frames:])
+    # The set ended the slice at the next iteration boundary: its frame went out unsettled.
+    client.spin_until(lambda: any(float(d['plant_time_h']) == 0.5
+                                  for d in client.diagnostics[n_frames:]), 30.0,
+                      'the frame of the cut slice')
+    cut = next(d for d in client.diagnostics[n_frames:] if float(d['plant_time_h']) == 0.5)
+    assert cut['settled'] == 'false', cut
+    assert 3 <= int(cut['short_steps_last_frame']) < 10000, cut
+    # ... and the new gamma took effect there, while the long step still relaxes (its
+    # next slice runs with it), not at its end.
+    wait_applied(client, sim, timeout=30.0, gamma_inner=0.6)
+    assert not player.settled and sim.simulation.plant_time_h == 0.5
+    assert player is sim.player
 
 
 # ----- reproducible runs ----------------------------------------------------------------
@@ -450,7 +499,11 @@ def test_pause_step_reset(harness):
     n = len(client.markers)
     response = client.trigger(client.reset)
     assert response.success, response.message
-    client.spin_until(lambda: len(client.markers) > n, 5.0, 'the bloom marker')
+    # Answered at once; the stepper resets at its next iteration boundary (a frame still
+    # settling the step may go out first) and publishes the bloom's frame.
+    client.spin_until(lambda: len(client.markers) > n and client.plant_time() == 0.0, 5.0,
+                      'the bloom frame')
+    client.executor.spin_once(timeout_sec=0.05)
     assert sim.simulation.plant_time_h == 0.0
     # The bloom itself (the first mesh this client received may already be a frame into
     # the fade: one Newton iteration moves nodes up to 2 mm).
@@ -483,7 +536,7 @@ def test_start_bud_set_through_the_parameter_service_plays_the_day_after_reset(h
     bud_marker, _ = marker_points(client.markers[-1])
     # The opening's long step is live, like long_step_h.
     assert client.set(opening_long_step_h=0.25)[0].successful
-    assert sim.simulation.config.opening_long_step_h == 0.25
+    wait_applied(client, sim, opening_long_step_h=0.25)
     n = len(client.diagnostics)
     assert client.set_paused(False).success
     client.spin_until(lambda: client.state.get('state') == 'finished', 30.0, 'finished')
@@ -502,25 +555,28 @@ def test_start_bud_set_through_the_parameter_service_plays_the_day_after_reset(h
     assert len({(c.r, c.g, c.b) for c in faded.colors}) > 10
 
 
-def test_solver_switches_to_quasistatic_while_running(harness):
+def test_solver_switches_to_the_paper_dynamics_while_running(harness):
+    """A paused node takes solver 'dynamics' (the paper's short steps) and its stopping
+    rule live; an unknown solver is refused naming the two; the next ~/step relaxes by
+    the paper's method to delta_x."""
     sim, client = harness(scene='pillar', plant_hours_per_second=0.5, long_step_h=0.25,
-                          max_short_steps_per_frame=25)
+                          max_short_steps_per_frame=2000)
     assert client.set_paused(True).success
+    client.spin_until(lambda: client.state.get('state') == 'paused', 5.0, 'paused')
     paused_at = sim.simulation.plant_time_h
-    results = client.set(solver='quasistatic', residual_tolerance_n=1e-7)
+    results = client.set(solver='dynamics', delta_x_m=1e-5)
     assert all(r.successful for r in results), [r.reason for r in results]
     refused = client.set(solver='verlet')[0]
-    assert not refused.successful and 'dynamics, newton, quasistatic' in refused.reason
-    assert client.get('solver').string_value == 'quasistatic'
+    assert not refused.successful and 'dynamics, newton' in refused.reason
+    assert client.get('solver').string_value == 'dynamics'
     # The step runs the solver in the call: on a fresh clone its kernels compile first.
     response = client.trigger(client.step, timeout=START_TIMEOUT_S)
     assert response.success, response.message
-    client.spin_until(lambda: client.state.get('solver') == 'quasistatic'
+    client.spin_until(lambda: client.state.get('solver') == 'dynamics'
                       and client.state.get('settled') == 'true'
                       and client.plant_time() == pytest.approx(paused_at + 0.25, rel=1e-5),
-                      20.0, 'a quasi-static long step at rest')
-    assert float(client.state['residual_n']) < 1e-7
-    assert sim.simulation.config.solver == 'quasistatic'
+                      20.0, 'a dynamics long step at rest')
+    assert sim.simulation.config.solver == 'dynamics'
 
 
 # ----- the process ----------------------------------------------------------------------
@@ -540,8 +596,8 @@ def _wait_running(client, proc, timeout=START_TIMEOUT_S):
 
 def test_answers_within_100_ms_while_stepping(ros_env, client_context):
     """The live preset (the paper's dynamics, 25 short steps a frame, ~40 ms): every
-    parameter set and service call is answered between frames. (The default Newton
-    flower's frame is one iteration, ~0.1 s, which a request may wait for.)"""
+    parameter set and service call is answered while the stepper works (the default
+    Newton flower's latency is bench/steering.py's)."""
     context, executor = client_context
     proc = start(ros_env, 'asagao_ros.simulator_node', '--params-file', 'params/live.yaml')
     try:
