@@ -28,7 +28,6 @@ traceback), 1 a write error (e.g. a full disk) or a diverged model, 130 interrup
 SIGINT/SIGTERM (the file is closed with its summary and holds every frame made so far).
 """
 import argparse
-import contextlib
 import dataclasses
 import json
 import math
@@ -288,8 +287,9 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
     report = None
     last = None     # the last rest state: (plant time [h], positions copy, wilt, count)
     # The target is the end of the fade: the player never waits, it only works.
+    recorder = replay.IterateRecorder(sim.positions) if checker is not None else None
     player = Player(sim, steps_per_frame=SLICE_SHORT_STEPS, max_short_steps=cap,
-                    end_time_h=end_hours)
+                    end_time_h=end_hours, on_iteration=recorder)
     player.set_target(end_hours)
 
     def marker_of(stamp, points_x, wilt):
@@ -318,24 +318,25 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
 
     while True:
         begin = time.perf_counter()
-        records = None
+        iterates = None
         if long_index > 0:
-            capture = replay.newton_iterates(sim.positions) if checker is not None \
-                else contextlib.nullcontext()
-            with capture as records:
+            if recorder is not None:
+                recorder.start()
+            player.frame()
+            while not player.settled and not stop():
+                on_progress(long_index, player.report.short_steps)
                 player.frame()
-                while not player.settled and not stop():
-                    on_progress(long_index, player.report.short_steps)
-                    player.frame()
             report = player.report
             if not player.settled:
                 return      # interrupted inside this long step: no half-relaxed frame
+            if recorder is not None:
+                iterates = recorder.take(report.short_steps, sim.positions)
         solve_s = time.perf_counter() - begin
         finished = player.at_end
         wilt = sim.node_wilt()
         count_now = sim.penetrations() if penetrations else None
         if live and last is not None:
-            yield from _between(sim, last, records, checker, checked, report, origin_h,
+            yield from _between(sim, last, iterates, checker, checked, report, origin_h,
                                 frame_h, start_ns, rate, count, marker_of, diagnostics_of,
                                 wilt, long_index)
             count += len(replay.frame_times(last[0], sim.plant_time_h, origin_h, frame_h))
@@ -359,7 +360,7 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
         long_index += 1
 
 
-def _between(sim, last, records, checker, checked, report, origin_h, frame_h, start_ns,
+def _between(sim, last, iterates, checker, checked, report, origin_h, frame_h, start_ns,
              rate, first_index, marker_of, diagnostics_of, wilt, long_index):
     """The live frames strictly between the rest state ``last`` and ``sim``'s (see
     :func:`fade_frames`): on :func:`replay.long_step_path`'s path, at the fraction of the
@@ -370,7 +371,7 @@ def _between(sim, last, records, checker, checked, report, origin_h, frame_h, st
     times = replay.frame_times(t_a, t_b, origin_h, frame_h)
     if not times:
         return
-    kind, path, keep = replay.long_step_path(x_a, sim.positions, records, checker,
+    kind, path, keep = replay.long_step_path(x_a, sim.positions, iterates, checker,
                                              checked=checked)
     steps = report.short_steps
     # Between rest states the solve is under way: not settled, no residual of its own,

@@ -25,15 +25,13 @@ first (its end a point of the triangle, or the edge one of the triangle's edges)
 path on which no vertex-triangle or edge-edge pair touches keeps the exact edge-triangle
 count of :func:`asagao_ros.core.audit.self_intersections` at the rest state's 0.
 
-The iterates are seen through a context (:func:`newton_iterates`) that wraps two functions
-of :mod:`asagao_ros.core.newton` while a long step runs: its public
-``solve_rest_state`` (to know which positions array is solved) and its per-iterate
-``_gather`` (to copy the positions after every accepted step). Both wrappers call the
-originals with the same arguments and return their results, so the solve is bit for bit
-the same; a solve whose copies do not number its iterations plus one is not trusted
+The iterates are seen through Newton's iteration-boundary callback
+(``Player(on_iteration=...)``, :func:`asagao_ros.core.newton.solve_rest_state`): an
+:class:`IterateRecorder` copies the positions after every accepted iteration and never
+asks the solve to stop, so the solve is bit for bit the same; a long step whose copies do
+not number its iterations plus one, or do not end at its rest state, is not trusted
 (``held``).
 """
-import contextlib
 import math
 
 import numpy as np
@@ -41,8 +39,7 @@ import numpy as np
 from asagao_ros.core import contact
 
 __all__ = ['STRAIGHT', 'SOLVER_PATH', 'HELD', 'UNCHECKED', 'REST', 'SegmentChecker',
-           'newton_iterates', 'SolveRecord', 'Path', 'simplify', 'frame_times',
-           'long_step_path']
+           'IterateRecorder', 'Path', 'simplify', 'frame_times', 'long_step_path']
 
 # What a frame between rest states is (the key 'replay_frame' of its diagnostics).
 REST = 'rest_state'
@@ -97,61 +94,33 @@ class SegmentChecker:
         return alpha >= 1.0
 
 
-class SolveRecord:
-    """The accepted iterates of one ``newton.solve_rest_state`` call on one positions
-    array: ``iterates`` [x_0, ..., x_n] (copies, [node_count, 3] m) and ``complete``
-    (True once the solve returned with n its iteration count)."""
+class IterateRecorder:
+    """Newton's iteration-boundary callback for a :class:`~asagao_ros.core.player.Player`:
+    copies ``positions`` (the array the solve moves in place) after every accepted
+    iteration of the long step begun by :meth:`start`. It never ends a solve."""
 
-    __slots__ = ('iterates', 'complete', '_g')
+    def __init__(self, positions):
+        self.positions = positions
+        self.iterates = None
 
-    def __init__(self, x0):
-        self.iterates = [x0.copy()]
-        self.complete = False
-        self._g = None
+    def start(self):
+        """A long step begins here: its first point is the current state."""
+        self.iterates = [self.positions.copy()]
 
+    def __call__(self):
+        if self.iterates is not None:
+            self.iterates.append(self.positions.copy())
+        return False
 
-@contextlib.contextmanager
-def newton_iterates(positions):
-    """Within this context every ``newton.solve_rest_state`` on ``positions`` (the array
-    itself, solved in place) appends a :class:`SolveRecord` to the yielded list. Calls on
-    other arrays are not recorded; the solves' results are unchanged."""
-    from asagao_ros.core import newton
-    records = []
-    solve, gather = newton.solve_rest_state, newton._gather
-    current = []     # the record of the solve running now (solves do not nest)
-
-    def recording_gather(grad, rank, out):
-        worst = gather(grad, rank, out)
-        if current:
-            record = current[-1]
-            # The first call of a solve gathers the start's gradient into its residual
-            # vector; every later call into that vector follows an accepted step (line
-            # search trials gather into another one).
-            if record._g is None:
-                record._g = out
-            elif out is record._g:
-                record.iterates.append(positions.copy())
-        return worst
-
-    def recording_solve(x, *args, **kwargs):
-        if x is not positions:
-            return solve(x, *args, **kwargs)
-        record = SolveRecord(x)
-        current.append(record)
-        try:
-            report = solve(x, *args, **kwargs)
-        finally:
-            current.pop()
-        record.complete = (len(record.iterates) == report.iterations + 1
-                           and np.array_equal(record.iterates[-1], x))
-        records.append(record)
-        return report
-
-    newton.solve_rest_state, newton._gather = recording_solve, recording_gather
-    try:
-        yield records
-    finally:
-        newton.solve_rest_state, newton._gather = solve, gather
+    def take(self, iterations, end):
+        """The long step's iterates [x_0, ..., x_n] if there are ``iterations`` + 1 of them
+        ending at ``end`` (its rest state), else None; the recorder then waits for the
+        next :meth:`start`."""
+        points, self.iterates = self.iterates, None
+        if points is None or len(points) != iterations + 1 or \
+                not np.array_equal(points[-1], end):
+            return None
+        return points
 
 
 class Path:
@@ -235,32 +204,18 @@ def frame_times(t_a, t_b, origin_h, frame_h):
     return out
 
 
-def long_step_path(a, b, records, checker, *, checked, budget=SIMPLIFY_BUDGET):
+def long_step_path(a, b, iterates, checker, *, checked, budget=SIMPLIFY_BUDGET):
     """(kind, Path, iterate index of each path point or None) from rest state ``a`` to
-    ``b`` ([node_count, 3] m): see the module docstring. ``records``: the
-    :class:`SolveRecord` s of the long step (its slices, in order; None: not a Newton
-    solve); ``checked``: False where nothing keeps states apart (``unchecked``)."""
+    ``b`` ([node_count, 3] m): see the module docstring. ``iterates``: the long step's
+    accepted Newton iterates from ``a`` to ``b`` (:meth:`IterateRecorder.take`; None:
+    not seen whole, or not a Newton solve); ``checked``: False where nothing keeps
+    states apart (``unchecked``)."""
     if not checked:
         return UNCHECKED, Path([a, b]), None
     if checker.free(a, b):
         return STRAIGHT, Path([a, b]), None
-    iterates = _joined(a, b, records)
-    if iterates is None:
+    if iterates is None or not np.array_equal(iterates[0], a) or \
+            not np.array_equal(iterates[-1], b):
         return HELD, Path([a]), None
     keep, _ = simplify(iterates, checker, budget)
     return SOLVER_PATH, Path([iterates[i] for i in keep]), keep
-
-
-def _joined(a, b, records):
-    """The iterates of a long step's slices as one list from ``a`` to ``b``, or None
-    unless every slice was seen whole, each starting where the last one ended."""
-    if not records or not all(r.complete for r in records):
-        return None
-    out = [records[0].iterates[0]]
-    for r in records:
-        if not np.array_equal(r.iterates[0], out[-1]):
-            return None
-        out.extend(r.iterates[1:])
-    if not (np.array_equal(out[0], a) and np.array_equal(out[-1], b)):
-        return None
-    return out
