@@ -123,7 +123,7 @@ def summary(result):
         'inverted_cells': int(np.max(result['inverted_cells'])),
         'settled': int(np.sum(result['settled'])), 'long_steps': int(result['hours'].size),
         'iterations': int(np.sum(result['short_steps'])),
-        'aperture': float(final.get('aperture', np.nan)),
+        'aperture': np.nan if final.get('aperture') is None else float(final['aperture']),
     }
 
 

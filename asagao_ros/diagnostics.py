@@ -70,22 +70,29 @@ def shape_values(sim):
     ``height_m`` [m], ``tip_curl_max_deg`` and ``tip_curl_min_deg`` [deg] (the most and
     least curled pillar), ``energy_j`` [J] (:func:`asagao_ros.core.descriptors.describe`).
     About 1.5 ms for the flower; reused while the state's positions and rest lengths stay
-    the same (an idle or paused frame)."""
-    state = sim.state
+    the same (an idle or paused frame). A view without a State (a replay frame between
+    two rest states, :class:`asagao_ros.render` ``_At``) is described at its own
+    ``positions``; it has no rest lengths of its own, so its energy is nan."""
+    state = getattr(sim, 'state', None)
+    if state is None:
+        return _shape_pairs(descriptors.describe(sim.model, sim.positions))
     last = _SHAPES.get(state)
     if last is not None and np.array_equal(last[0], state.positions) \
             and np.array_equal(last[1], state.spring_rest):
         return last[2]
-    got = descriptors.describe(sim.model, state)
-    curls = got['tip_curl_deg']
-    values = [('aperture', _text(got['aperture'])),
-              ('diameter_m', _text(got['diameter_m'])),
-              ('height_m', _text(got['height_m'])),
-              ('tip_curl_max_deg', _text(curls[-1])),
-              ('tip_curl_min_deg', _text(curls[0])),
-              ('energy_j', _text(got['energy_j']))]
+    values = _shape_pairs(descriptors.describe(sim.model, state))
     _SHAPES[state] = (state.positions.copy(), state.spring_rest.copy(), values)
     return values
+
+
+def _shape_pairs(got):
+    curls = got['tip_curl_deg']
+    return [('aperture', _text(got['aperture'])),
+            ('diameter_m', _text(got['diameter_m'])),
+            ('height_m', _text(got['height_m'])),
+            ('tip_curl_max_deg', _text(curls[-1])),
+            ('tip_curl_min_deg', _text(curls[0])),
+            ('energy_j', _text(got['energy_j']))]
 
 
 def build_diagnostic_array(*, node_name, values, stamp_sec, stamp_nanosec, level=None):

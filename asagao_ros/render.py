@@ -226,10 +226,13 @@ def _split(stamp):
 
 class _At:
     """What :func:`diagnostics.status_values` reads of a Simulation, at another plant time
-    [h] between two of its rest states (the contraction and phase of that time)."""
+    [h] between two of its rest states: the contraction and phase of that time, and the
+    frame's ``positions`` [node_count, 3] m (its shape descriptors)."""
 
-    def __init__(self, sim, plant_time_h):
+    def __init__(self, sim, plant_time_h, positions):
         self.config = sim.config
+        self.model = sim.model
+        self.positions = positions
         self.plant_time_h = plant_time_h
         self._schedule = sim.schedule
 
@@ -391,7 +394,7 @@ def _between(sim, last, iterates, checker, checked, report, origin_h, frame_h, s
         marker = marker_of(stamp, x, (1.0 - fraction) * wilt_a + fraction * wilt)
         rep = dataclasses.replace(partial, hours=t, short_steps=passed)
         wall = time.perf_counter() - begin
-        array = diagnostics_of(stamp, _At(sim, t), rep, diagnostics.RUNNING, wall, count_a,
+        array = diagnostics_of(stamp, _At(sim, t, x), rep, diagnostics.RUNNING, wall, count_a,
                                passed - passed_before, kind)
         passed_before = passed
         yield Frame(index=first_index + k, plant_time_h=t, stamp_ns=stamp, marker=marker,

@@ -11,7 +11,8 @@ SPACED = [(0.0, 0.0, 0.0), (0.1, 0.0, 0.0), (0.0, 0.1, 0.0)]
 
 @pytest.fixture(scope='module')
 def config():
-    return SimConfig(solver='dynamics', scene='pillar', max_short_steps=20000)
+    # Without natural variation every flower is the same plant (one shared bloom).
+    return SimConfig(solver='dynamics', scene='pillar', max_short_steps=20000, variation=0.0)
 
 
 def test_each_flower_fades_exactly_as_it_would_alone(config):
@@ -23,6 +24,21 @@ def test_each_flower_fades_exactly_as_it_would_alone(config):
         assert len(reports) == 3
     for flower in garden.flowers:
         assert np.array_equal(flower.positions, alone.positions)
+
+
+def test_with_variation_flower_k_is_seed_plus_k_and_fades_as_it_would_alone(config):
+    """A garden with natural variation gives flower k the seed seed + k: its own bloom,
+    and a fade bit-identical to that seed's alone."""
+    from asagao_ros.core.garden import flower_config
+    varied = config.replace(variation=0.02, seed=5)
+    garden = Garden(varied, SPACED[:2])
+    garden.long_step()
+    assert [f.config.seed for f in garden.flowers] == [5, 6]
+    assert not np.array_equal(garden.flowers[0].bloom_positions,
+                              garden.flowers[1].bloom_positions)
+    alone = Simulation(flower_config(varied, 1))
+    alone.long_step()
+    assert np.array_equal(garden.flowers[1].positions, alone.positions)
 
 
 def test_flowers_share_the_bloom_but_not_their_state(config):

@@ -202,7 +202,7 @@ def test_a_solve_asked_for_less_than_round_off_stops_stalled_not_at_the_cap():
     # Below the round-off floor no step can lower E: the solve says so after STALL_STEPS
     # flat steps, where it used to run the 5,000-iteration cap out (the reference's 3.5 h
     # long step: 158 s).
-    sim = Simulation(SimConfig(scene='pillar', solver='newton'))
+    sim = Simulation(SimConfig(scene='pillar', solver='newton', variation=0.0))
     sim.long_step()
     report = sim.solve_rest_newton(residual_tolerance_n=1e-30, max_iterations=5000,
                                    record_energy=True)

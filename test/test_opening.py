@@ -95,7 +95,8 @@ def test_a_pillar_opens_to_the_bloom_and_fades_to_where_the_bloom_fades():
     """Plant time from -1 h in opening_long_step_h, then the fade in long_step_h; the
     opening widens the pillar at every long step and ends where the bloom is, and the
     fade from there ends where the fade from the built bloom ends."""
-    sim = Simulation(SimConfig(scene='pillar', start='bud', bloom_duration_h=1.0))
+    sim = Simulation(SimConfig(scene='pillar', start='bud', bloom_duration_h=1.0,
+                               variation=0.0))
     radii, hours = [_rim_radius(sim)], [sim.plant_time_h]
     while sim.plant_time_h < -1e-9:
         report = sim.long_step()
@@ -145,7 +146,10 @@ def test_the_flower_opens_and_fades_without_crossing_or_inverting():
     bloom; then it shrinks at every long step of the fade's first hour, where the tips
     first touch the inner surface. At every long step the exact audit finds no edge
     through a face and no inverted cell. (bench/day.py runs the whole day to 5 h.)"""
-    sim = Simulation(SimConfig(scene='flower', start='bud'))
+    # The exact flower (variation 0): its opening is held against its built bloom. With
+    # the 2 % natural variation the opened flower ends up to 2.0 mm from the built one
+    # (measured), the perturbed bloom being a rest state the two paths reach apart.
+    sim = Simulation(SimConfig(scene='flower', start='bud', variation=0.0))
     radii = [_rim_radius(sim)]
     assert sim.self_intersections() == 0 and sim.inverted_cells() == 0
     while sim.plant_time_h < -1e-9:

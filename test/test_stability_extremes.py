@@ -107,6 +107,9 @@ PARAMETER_SETS = st.fixed_dictionaries({
     'delta_x_m': log_uniform('delta_x_m'),
     # Mostly D up to 40 (the cost of an example grows with D); 100 and 200 now and then.
     'sections': st.one_of(st.integers(2, 40), st.sampled_from((2, 20, 40, 100, 200))),
+    # The natural variation at both ends of its range and between, any seed.
+    'variation': st.one_of(st.just(0.0), st.just(_range('variation')[1]), uniform('variation')),
+    'seed': st.integers(0, 2**31 - 1),
 })
 
 
@@ -188,6 +191,8 @@ NEWTON_SETS = st.fixed_dictionaries({
     # Half the draws start at the bud: the long steps open it (or, for a short opening,
     # cross into the fade), the gamma change comes while it opens.
     'start': st.sampled_from(('bloom', 'bud')),
+    'variation': st.one_of(st.just(0.0), st.just(_range('variation')[1]), uniform('variation')),
+    'seed': st.integers(0, 2**31 - 1),
     'bloom_duration_h': log_uniform('bloom_duration_h'),
     'opening_long_step_h': log_uniform('opening_long_step_h'),
 })
@@ -318,7 +323,8 @@ def test_gamma_change_at_the_maximum_rate_in_mid_run():
     penetration-free."""
     low_a, _ = _range('decay_rate_a')
     low_fade, _ = _range('fade_duration_h')
-    cfg = SimConfig(solver='dynamics', scene='pillar', gamma_inner=0.0, gamma_outer=0.0, decay_rate_a=low_a,
+    cfg = SimConfig(solver='dynamics', scene='pillar', variation=0.0, gamma_inner=0.0, gamma_outer=0.0,
+                    decay_rate_a=low_a,
                     fade_duration_h=low_fade, long_step_h=low_fade, max_short_steps=20000)
     tau = _tau_stable_at_gamma_095(cfg)
     sim = Simulation(cfg.replace(tau_s=tau))

@@ -218,6 +218,31 @@ def test_the_atlas_writes_its_table_and_picture(serial, tmp_path):
     rows = [line for line in text.splitlines() if line.startswith('| 0.')]
     assert len(rows) == 4
     # Every cell's crossings and inverted cells are 0 (the rest-state solver's promise).
-    assert all(line.split('|')[10:12] == [' 0 ', ' 0 '] for line in rows), rows
+    assert all(line.split('|')[11:13] == [' 0 ', ' 0 '] for line in rows), rows
     assert '4 from the cache' in text
+    assert 'One fade per cell (no natural variation)' in text
     assert (tmp_path / 'img' / 'atlas-pillar.png').stat().st_size > 10_000
+
+
+def _fake_fade(curl_deg, aperture):
+    """A sweep result with just what the atlas reads (one long step)."""
+    one = np.array
+    return {'contacts': one([0]), 'bloom_flower_radius_m': one(0.03),
+            'flower_radius_m': one([0.02]), 'tip_curl_deg': one([curl_deg]),
+            'tip_height_m': one([0.04]), 'hours': one([5.0]), 'wall_s': one([1.0]),
+            'cpu_s': one([1.0]), 'self_intersections': one([0]), 'inverted_cells': one([0]),
+            'settled': one([True]), 'short_steps': one([10]),
+            'descriptors': [{'aperture': aperture}]}
+
+
+def test_an_atlas_cell_over_seeds_has_the_mean_spread_and_median_member():
+    """A cell's seeds: the mean and sample standard deviation of curl and aperture, and
+    the member with the median curl (the one drawn)."""
+    cell = [_fake_fade(c, a) for c, a in ((500.0, 0.1), (300.0, 0.0), (400.0, 0.2))]
+    s = atlas.cell_summary(cell)
+    assert s['seeds'] == 3 and s['median'] == 2            # curl 400: the median member
+    assert s['curl_mean_deg'] == pytest.approx(400.0)
+    assert s['curl_sd_deg'] == pytest.approx(100.0)
+    assert s['aperture_mean'] == pytest.approx(0.1)
+    assert s['aperture_sd'] == pytest.approx(0.1)
+    assert atlas.seed_count(atlas.scene_config('pillar'), 8) == 1   # nothing to sample
