@@ -20,7 +20,7 @@ VENV_FLAGS :=
 endif
 STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py setup.cfg | sha1sum | cut -c1-12)
 
-.PHONY: venv test run bench bench-peers tradeoff atlas convergence pictures fade-pictures day-pictures fig9 clean
+.PHONY: venv test test-fast run bench bench-peers tradeoff atlas convergence pictures fade-pictures day-pictures fig9 clean
 
 # A rerun reuses the virtualenv; it is rebuilt only when the pins or the package's set-up
 # (setup.py, setup.cfg: its console scripts) change.
@@ -62,6 +62,10 @@ venv: $(WARM) $(NPM_STAMP)
 
 test: venv
 	$(PY) -m pytest -q --durations=25 test
+
+# The edit loop: every test but those marked slow (whole fades, subprocesses, sweeps).
+test-fast: venv
+	$(PY) -m pytest -q -m "not slow" --durations=10 test
 
 # The scene of `make run` (params/day.yaml: the whole day from the bud).
 PARAMS ?= params/flower.yaml

@@ -15,6 +15,13 @@ os.environ.setdefault('ROS_DOMAIN_ID', '61')
 # Domain ids 100..199 for in-process contexts, 200..229 for subprocesses; the base one
 # (from .ci/run or the Makefile) is never reused by a test.
 _context_domains = itertools.cycle(range(100, 200))
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        'markers', 'slow: a whole fade, a subprocess per case or a hypothesis sweep; '
+        '`make test-fast` (pytest -m "not slow") leaves them out of the edit loop')
+
 _process_domains = itertools.cycle(range(200, 230))
 
 

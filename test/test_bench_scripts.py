@@ -7,6 +7,9 @@ import sys
 
 import pytest
 
+# Subprocesses, whole fades or sweeps: out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # bench/_common.py is the benches' shared set-up, not a benchmark.
 SCRIPTS = sorted(p for p in glob.glob(os.path.join(REPO, 'bench', '*.py'))

@@ -258,6 +258,7 @@ def _many_parameters():
     return params
 
 
+@pytest.mark.slow
 def test_live_recording_with_a_node_starting_and_parameter_changes_decodes(
         ros_env, tmp_path):
     import rclpy.parameter

@@ -14,6 +14,9 @@ from pathlib import Path
 
 import pytest
 
+# Subprocesses, whole fades or sweeps: out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = 'asagao_ros'
 EXECUTABLES = ('asagao_sim', 'asagao_recorder', 'asagao_render', 'asagao_foxglove')

@@ -18,6 +18,9 @@ import pytest
 
 from asagao_ros.recording import read_messages
 
+# Subprocesses, whole fades or sweeps: out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 VENV = REPO / '.venv'
 SCRIPTS = ('asagao_sim', 'asagao_recorder', 'asagao_render')

@@ -420,6 +420,7 @@ def test_the_near_pairs_keep_every_pair_that_can_act_while_nodes_stay_within_rea
     assert any(crossings)
 
 
+@pytest.mark.slow
 def test_no_node_ends_inside_the_petal_in_a_full_flower_fade():
     """Fig. 10's whole flower, 5 h, by the paper's method on the paper's exact (symmetric)
     flower: every long step settles and no node lies inside the material of a cell it

@@ -28,6 +28,9 @@ from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 from asagao_ros import recording
 
+# Subprocesses, whole fades or sweeps: out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 BIN = REPO / '.venv' / 'bin'
 START_TIMEOUT_S = 300.0     # a first start may compile the Numba kernels (minutes on a busy machine)

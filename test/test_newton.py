@@ -213,6 +213,7 @@ def test_a_solve_asked_for_less_than_round_off_stops_stalled_not_at_the_cap():
     assert report.residual_n < 1e-9                   # at the floor, not stuck short of it
 
 
+@pytest.mark.slow
 def test_the_accurate_preset_rests_at_every_long_step_where_e_cannot_resolve_the_step():
     """accurate.yaml (1e-8 N) reaches its tolerance at every long step of the flower's fade.
     Its last long step ends with a Newton step that changes E (0.02 J) by round-off only;
@@ -270,6 +271,7 @@ def flower_fades():
     return out
 
 
+@pytest.mark.slow
 def test_whole_flower_fades_rest_at_every_long_step_without_crossing_or_inverting(
         flower_fades):
     """Issue 8's promise on the whole flower, from gentle to the strongest contraction:

@@ -13,6 +13,9 @@ import yaml
 from asagao_ros import run_all
 from asagao_ros.core import parameters as table
 
+# Subprocesses, whole fades or sweeps: out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PARAMS_FILES = sorted(glob.glob(os.path.join(REPO, 'params', '*.yaml')))
 START_TIMEOUT_S = 60.0

@@ -230,6 +230,7 @@ def test_sigterm_closes_the_file_and_exits_zero(ros_env, publisher_node, tmp_pat
     assert [m.name for m in metadata] == ['rosbag2']
 
 
+@pytest.mark.slow
 def test_a_stalled_ros_teardown_ends_within_its_deadline_after_the_file_is_closed(
         ros_env, publisher_node, tmp_path, stalled_teardown_cmd):
     """If rclpy's teardown hangs (a bridge's shutdown did once in CI), the recorder, its

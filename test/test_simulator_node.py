@@ -685,6 +685,7 @@ def _read_lines(stream, lines):
 ANY_FOXGLOVE_PORTS = ('--foxglove-port', '0', '--foxglove-legacy-port', '0')
 
 
+@pytest.mark.slow
 def test_run_all_records_and_stops_on_sigint(ros_env, tmp_path):
     output = tmp_path / 'run.mcap'
     proc = start(ros_env, 'asagao_ros.run_all',
@@ -719,6 +720,7 @@ def test_run_all_records_and_stops_on_sigint(ros_env, tmp_path):
         kill(proc)
 
 
+@pytest.mark.slow
 def test_run_all_ends_by_itself_when_the_fade_finishes(ros_env, tmp_path):
     output = tmp_path / 'fade.mcap'
     # A short fade (0.5 h of plant time in 1 s) ends before any contact, so it settles fast.
@@ -736,6 +738,7 @@ def test_run_all_ends_by_itself_when_the_fade_finishes(ros_env, tmp_path):
         kill(proc)
 
 
+@pytest.mark.slow
 def test_run_all_plays_a_garden_one_node_per_flower(ros_env, tmp_path):
     """params/garden.yaml names three nodes: run_all starts one simulator each, every
     flower on its own topic at its own base position in the one frame, all recorded, and

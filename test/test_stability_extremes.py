@@ -46,6 +46,9 @@ from asagao_ros.core import parameters as table
 from asagao_ros.core import model as model_module
 from asagao_ros.core.simulation import SimConfig, Simulation
 
+# Subprocesses, whole fades or sweeps: out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 EXAMPLES = int(os.environ.get('ASAGAO_HYPOTHESIS_EXAMPLES', '300'))
 SHORT_STEP_CAP = 200
 

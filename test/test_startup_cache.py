@@ -16,6 +16,9 @@ from pathlib import Path
 
 import pytest
 
+# Subprocesses, whole fades or sweeps: out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 CORE_INIT = REPO / 'asagao_ros' / 'core' / '__init__.py'
 RUN_TIMEOUT_S = 120.0

@@ -40,6 +40,9 @@ from asagao_ros import recording, render, topics
 from test_foxglove_bridge import (LEGACY, SDK, START_TIMEOUT_S, STEP_TIMEOUT_S, Proc,
                                   Viewer, _free_ports)
 
+# Subprocesses, whole fades or sweeps: out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 PARSERS_DIR = REPO / 'test' / 'viewer_parsers'
 DOMAIN_ID = 67              # this file's own (test_foxglove_bridge.py has 62-66)
