@@ -220,6 +220,7 @@ def test_flower_marker_passes_through_at_no_cost():
 # An asagao_render file of the default scene
 # --------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_render_of_the_default_scene_decodes_on_every_topic(tmp_path, ros_domain_id):
     path = str(tmp_path / 'flower.mcap')
     # The default scene (the whole flower), a short fade with capped long steps.

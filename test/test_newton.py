@@ -290,6 +290,7 @@ def test_whole_flower_fades_rest_at_every_long_step_without_crossing_or_invertin
             assert max(s['report'].contacts for s in steps) > 0, gamma
 
 
+@pytest.mark.slow
 def test_each_long_steps_rest_state_moves_less_than_a_tenth_of_a_mm_when_tightened_tenfold(
         flower_fades):
     """The stated residual is accurate enough at every long step of the three fades: solved
@@ -302,6 +303,7 @@ def test_each_long_steps_rest_state_moves_less_than_a_tenth_of_a_mm_when_tighten
                                                      step['tightened_move_m'])
 
 
+@pytest.mark.slow
 def test_larger_gamma_inner_curls_the_flower_more_at_every_long_step(flower_fades):
     """The paper's qualitative result (larger gamma_i curls more) on the whole flower, at
     every long step of the fade, not only at its end."""
