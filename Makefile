@@ -84,6 +84,7 @@ bench: venv
 	$(PY) bench/tradeoff.py
 	$(PY) bench/convergence.py
 	$(PY) bench/live.py
+	$(PY) bench/steering.py
 	$(PY) bench/sweep_scaling.py
 	$(PY) bench/day.py
 

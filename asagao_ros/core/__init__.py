@@ -3,12 +3,14 @@
 - :mod:`.config`     every parameter of a scene (:class:`SimConfig`) and its domain
 - :mod:`.topology`   nodes, springs, triangles with the paper's exact counts (Table 1)
 - :mod:`.bloom`      the bloomed rest geometry built as the paper does (2.3)
+- :mod:`.variation`  the seeded natural variation of the bloom's rest lengths
 - :mod:`.wilt`       the contraction schedule f(t) (2.4 (2))
 - :mod:`.kernels`    spring forces and the exponential integrator (2.4 (3)-(4))
 - :mod:`.collision`  node-face collision and its cost cuts (2.4 (5), 2.5)
 - :mod:`.relaxation` the stability loop of a long step (2.4 (6))
 - :mod:`.stability`  the largest stable short step tau
 - :mod:`.penetration` an independent check that no node is inside the petal
+- :mod:`.descriptors` what a user sees, as numbers: aperture, diameter, height, r(z), curls
 - :mod:`.model`      the static Model: structure, springs, masses, the bloom, the tau bound
 - :mod:`.state`      the State that changes: positions, rest lengths, plant time, schedule
 - :mod:`.newton`     the rest-state solver (contact and cell barriers, block Cholesky)

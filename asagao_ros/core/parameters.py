@@ -252,9 +252,8 @@ PARAMETERS = (
               (0.0, 86400.0, 0.0)),
     ParamSpec('max_short_steps_per_frame', INTEGER, 1, '', 'Solver iterations (or short '
               'steps) of one frame: the work per frame, never a wall-time budget, so two '
-              'runs take the same path; bounded so the executor answers between frames '
-              '(one Newton iteration of the flower takes about 0.1 s, 25 short steps of '
-              'the dynamics presets about 40 ms)', LIVE, (1, 10000000, 1)),
+              'runs take the same path; a parameter set or service call is answered at '
+              'once and applied at the next Newton iteration boundary', LIVE, (1, 10000000, 1)),
     ParamSpec('penetration_check_period_s', DOUBLE, 1.0, 's', 'How often the independent '
               'penetration count on /diagnostics is recomputed (tens of ms for the '
               'flower); 0 = never', LIVE, (0.0, 3600.0, 0.0)),
