@@ -120,3 +120,18 @@ def median_of_repeats(function, repeats):
 def machine_load():
     """The 1-minute load average and the core count: how busy the machine was."""
     return {'load_1min': os.getloadavg()[0], 'cores': os.cpu_count()}
+
+
+def stop_process(proc, timeout_s=30.0):
+    """End a node the bench started: SIGINT (its own clean shutdown), then SIGKILL if it
+    is still alive after ``timeout_s`` [s]; nothing if it has exited."""
+    import signal
+    import subprocess
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()

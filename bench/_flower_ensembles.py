@@ -110,7 +110,7 @@ def setting_config(setting):
     return SimConfig(scene='flower').replace(**setting.overrides)
 
 
-def reference_configs():
+def reference_config():
     """The reference's configuration (the flower's defaults at the reference's rule)."""
     return reference.reference_config(SimConfig(scene='flower'))
 
@@ -122,7 +122,7 @@ def _end(quick):
 def tasks(rows, quick):
     """All sweep tasks: the two reference ensembles (first) and every row's, as
     (name, tasks) pairs in that order."""
-    ref_cfg = reference_configs()
+    ref_cfg = reference_config()
     count = 4 if quick else SEEDS
     end = _end(quick)
     ref_kw = dict(max_short_steps=reference.DEFAULT_CAP['flower'])

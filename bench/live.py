@@ -21,7 +21,6 @@ the machine is otherwise quiet: the node shares the two cores with this process 
 """
 import argparse
 import json
-import signal
 import statistics
 import subprocess
 import sys
@@ -57,13 +56,7 @@ def run_preset(executor, frames, env, preset, timeout_s):
             executor.spin_once(timeout_sec=0.02)
         return list(frames)
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.communicate(timeout=30.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.communicate()
+        _common.stop_process(proc)
 
 
 def summarise(preset, frames, end_h=5.0):

@@ -29,7 +29,6 @@ and with whatever else runs: the load average is printed with the results.
 import argparse
 import os
 import random
-import signal
 import statistics
 import subprocess
 import sys
@@ -211,13 +210,7 @@ def main(argv=None):
         took_effect = float(probe.state['gamma_inner']) == last_value
         end_state = probe.state.get('state')
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.communicate(timeout=30.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.communicate()
+        _common.stop_process(proc)
         probe.executor.shutdown()
         probe.node.destroy_node()
         rclpy.try_shutdown(context=context)
