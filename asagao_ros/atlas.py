@@ -183,7 +183,7 @@ def draw_side_view(ax, triangles, base_nodes, bloom, positions):
 
 def scene_topology(config):
     """The topology of ``config``'s scene (cheap: no Simulation is built)."""
-    from asagao_ros.core import topology as topo
+    from asagao_ros.core.scene import topology as topo
     if config.scene == 'pillar':
         return topo.pillar_topology(config.sections)
     return topo.flower_topology(config.sections, config.membrane_columns, config.pillar_count)
@@ -313,7 +313,7 @@ def page(sections, meta):
         '(`-`: none), the wall and CPU time of the solving (the CPU time is what the fade '
         'costs on a core of its own), the largest number of exact '
         'edge-triangle self-intersections (`crossings`) and of inverted cells over the long '
-        'steps (`core/audit.py`; both must be 0), and the long steps that reached the '
+        'steps (`core/audit/`; both must be 0), and the long steps that reached the '
         'residual (`rest`). Pictures: side view in the plane of the first pillar, the bloom '
         'in grey behind; rows gamma_o, columns gamma_i.', '']
     return '\n'.join(head + sections)

@@ -42,7 +42,7 @@ from asagao_ros.core import Simulation
 from asagao_ros.core import clock
 from asagao_ros.core.player import Player
 from asagao_ros.core import parameters as table
-from asagao_ros.core.state import OPENING_EPS_H
+from asagao_ros.core.scene.state import OPENING_EPS_H
 from asagao_ros.marker_encoding import encode_marker, fade_colors, triangle_list_points
 
 __all__ = [

@@ -36,7 +36,7 @@ import math
 
 import numpy as np
 
-from asagao_ros.core import contact
+from asagao_ros.core.newton import contact
 
 __all__ = ['STRAIGHT', 'SOLVER_PATH', 'HELD', 'UNCHECKED', 'REST', 'SegmentChecker',
            'IterateRecorder', 'Path', 'simplify', 'frame_times', 'long_step_path']

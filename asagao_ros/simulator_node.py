@@ -55,7 +55,7 @@ from visualization_msgs.msg import Marker
 from asagao_ros import diagnostics, marker_encoding, shutdown, topics
 from asagao_ros.core import Simulation
 from asagao_ros.core import parameters as table
-from asagao_ros.core.model import check_gammas
+from asagao_ros.core.scene.model import check_gammas
 from asagao_ros.core.player import Player
 from asagao_ros.core.simulation import validate_config
 

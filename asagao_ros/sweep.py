@@ -52,9 +52,8 @@ import numpy as np
 CORE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'core')
 # The physics a dynamics fade depends on (not the Newton or L-BFGS solver, not the node):
 # what a reference fade (bench/reference.py) is keyed on.
-PHYSICS_SOURCES = ('topology.py', 'bloom.py', 'variation.py', 'wilt.py', 'kernels.py',
-                   'collision.py', 'relaxation.py', 'config.py', 'model.py', 'state.py',
-                   'simulation.py', 'stability.py')
+# Paths relative to asagao_ros/core; a folder stands for every file in it.
+PHYSICS_SOURCES = ('scene/', 'dynamics/', 'simulation.py')
 # Core files no fade of a sweep runs (the live node's pacing, the warm-up, the garden, the
 # shape descriptors read off stored positions afterwards): left out of the core digest, so
 # an edit there keeps every cached fade.
@@ -81,26 +80,28 @@ def cpu_name():
     return 'unknown CPU'
 
 
-def _digest(paths):
+def _digest(keep):
+    # Over the relative paths and bytes of the core's files that ``keep(relative path)``.
+    from .core import source_files
     digest = hashlib.sha1()
-    for path in paths:
-        with open(path, 'rb') as f:
-            digest.update(os.path.basename(path).encode() + f.read())
+    for name, path in source_files(CORE_DIR):
+        if keep(name):
+            with open(path, 'rb') as f:
+                digest.update(name.encode() + f.read())
     return digest.hexdigest()[:12]
 
 
 def core_digest():
-    """sha1 (12 hex digits) of every source file of ``asagao_ros/core`` a fade runs (all
-    but :data:`NOT_IN_A_FADE`): what a fade's result depends on (solvers included)."""
-    names = sorted(n for n in os.listdir(CORE_DIR)
-                   if n.endswith('.py') and n not in NOT_IN_A_FADE)
-    return _digest([os.path.join(CORE_DIR, n) for n in names])
+    """sha1 (12 hex digits) of every source file of ``asagao_ros/core`` (subfolders
+    included) a fade runs (all but :data:`NOT_IN_A_FADE`): what a fade's result depends on
+    (solvers included)."""
+    return _digest(lambda name: name not in NOT_IN_A_FADE)
 
 
 def physics_digest():
     """sha1 (12 hex digits) of the core's physics sources only (:data:`PHYSICS_SOURCES`),
     so a changed kernel makes a new reference but a solver edit does not."""
-    return _digest([os.path.join(CORE_DIR, n) for n in PHYSICS_SOURCES])
+    return _digest(lambda name: name.startswith(PHYSICS_SOURCES))
 
 
 _DIGESTS = {}
@@ -302,7 +303,7 @@ def _where():
 def default_cache_dir():
     """$ASAGAO_SWEEP_CACHE, else ``sweep/`` in the package's cache folder
     (:func:`asagao_ros.core.model.bloom_cache_dir`)."""
-    from asagao_ros.core.model import bloom_cache_dir
+    from asagao_ros.core.scene.model import bloom_cache_dir
     return os.environ.get('ASAGAO_SWEEP_CACHE') or os.path.join(bloom_cache_dir(), 'sweep')
 
 

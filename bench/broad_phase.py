@@ -22,7 +22,9 @@ import numpy as np
 
 import _common  # noqa: E402,F401  (the benches' set-up: the repository on sys.path)
 
-from asagao_ros.core import SimConfig, Simulation, block_cholesky, contact, newton  # noqa: E402
+from asagao_ros.core import SimConfig, Simulation
+from asagao_ros.core.linalg import block_cholesky
+from asagao_ros.core.newton import contact, solver as newton  # noqa: E402
 
 
 def fade(hours, record=None):

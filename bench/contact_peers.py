@@ -84,7 +84,7 @@ import _common  # noqa: E402
 
 REPO = _common.REPO
 
-from asagao_ros.core import contact  # noqa: E402
+from asagao_ros.core.newton import contact  # noqa: E402
 from asagao_ros.core.simulation import SimConfig, Simulation  # noqa: E402
 
 CACHE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), '__pycache__')

@@ -28,8 +28,8 @@ import time
 import _common  # noqa: E402,F401  (the benches' set-up: the repository on sys.path)
 
 from asagao_ros.core import SimConfig, Simulation  # noqa: E402
-from asagao_ros.core.audit import (cell_tet_signs, inverted_cells,  # noqa: E402
-                                   self_intersections)
+from asagao_ros.core.audit.cells import cell_tet_signs, inverted_cells
+from asagao_ros.core.audit.crossings import self_intersections
 from asagao_ros.core.descriptors import PROFILE_HEIGHTS_M, describe  # noqa: E402
 
 # Paper's processing time for the whole fade [s]: Table 5 (flower, gamma_i 0.7) and

@@ -30,7 +30,8 @@ from numba import njit
 
 import _common  # noqa: E402,F401  (the benches' set-up: the repository on sys.path)
 
-from asagao_ros.core.kernels import integrate, spring_forces  # noqa: E402
+from asagao_ros.core.dynamics.integrator import integrate
+from asagao_ros.core.scene.springs import spring_forces  # noqa: E402
 from asagao_ros.core.simulation import SimConfig, Simulation  # noqa: E402
 
 

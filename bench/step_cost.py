@@ -15,10 +15,12 @@ import numpy as np
 import _common  # noqa: E402,F401  (the benches' set-up: the repository on sys.path)
 
 from asagao_ros.core import SimConfig, Simulation  # noqa: E402
-from asagao_ros.core.collision import (any_crossing, build_candidate_pairs,  # noqa: E402
-                                       contact_forces, near_pairs, pair_distance_bounds)
-from asagao_ros.core.kernels import integrate, spring_forces  # noqa: E402
-from asagao_ros.core.relaxation import NEAR_SKIN_M  # noqa: E402
+from asagao_ros.core.dynamics.collision import (any_crossing, build_candidate_pairs,
+                                                contact_forces, near_pairs,
+                                                pair_distance_bounds)
+from asagao_ros.core.dynamics.integrator import integrate
+from asagao_ros.core.scene.springs import spring_forces  # noqa: E402
+from asagao_ros.core.dynamics.relaxation import NEAR_SKIN_M  # noqa: E402
 
 
 def numpy_step(x, v, si, sj, k, rest, gravity, free, coeffs):

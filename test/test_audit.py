@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from asagao_ros.core import audit
-from asagao_ros.core import topology as topo
+from asagao_ros.core.audit import crossings as audit_crossings
+from asagao_ros.core.scene import topology as topo
 
 
 @pytest.fixture(scope='module')
@@ -134,7 +135,7 @@ def test_broad_phase_misses_nothing_on_random_meshes():
             x[:, 2] *= 0.01            # flat meshes: long, thin boxes
         tris = np.array([rng.choice(n, 3, replace=False) for _ in range(rng.integers(2, 14))])
         grid = audit.self_intersections(x, tris)
-        count, involved, pairs = audit._self_intersections_brute(x, tris)
+        count, involved, pairs = audit_crossings._self_intersections_brute(x, tris)
         assert grid == (count, involved), k
         assert sorted(map(tuple, audit.self_intersection_pairs(x, tris))) == \
             sorted(map(tuple, pairs)), k
@@ -146,7 +147,7 @@ def test_broad_phase_misses_nothing_on_random_meshes():
 def test_bloom_surface_has_no_self_intersection_and_the_broad_phase_agrees(flower):
     x, tris = flower.positions, flower.topology.triangles
     assert audit.self_intersections(x, tris) == (0, 0)
-    assert audit._self_intersections_brute(x, tris)[:2] == (0, 0)
+    assert audit_crossings._self_intersections_brute(x, tris)[:2] == (0, 0)
 
 
 def _outer_membrane_node(sim, section=15):
@@ -170,7 +171,7 @@ def test_a_node_pushed_through_the_inner_surface_is_counted(flower):
     tris = flower.topology.triangles
     count, involved = audit.self_intersections(x, tris)
     assert count > 0 and involved > 0
-    assert audit._self_intersections_brute(x, tris)[:2] == (count, involved)
+    assert audit_crossings._self_intersections_brute(x, tris)[:2] == (count, involved)
     signs = audit.cell_tet_signs(flower.bloom_positions, flower.topology.cells)
     assert audit.inverted_cells(x, flower.topology.cells, signs) > 0
 
@@ -303,7 +304,7 @@ def test_curl_is_measured_per_pillar_of_a_flower():
 
 def test_bloom_opens_the_ribs_away_from_the_axis(flower):
     # The bloom bends each rib outward from its upright start (Fig. 3): a negative curl.
-    from asagao_ros.core.bloom import place_radially, upright_pillar_positions
+    from asagao_ros.core.scene.bloom import place_radially, upright_pillar_positions
     cfg, t = flower.config, flower.topology
     upright = upright_pillar_positions(
         topo.pillar_topology(cfg.sections), height_m=cfg.pillar_height_m,

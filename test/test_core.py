@@ -5,12 +5,13 @@ import numpy as np
 import pytest
 
 from asagao_ros.core import SimConfig, Simulation
-from asagao_ros.core import topology as topo
-from asagao_ros.core.kernels import integrate, integrator_coefficients, spring_forces
-from asagao_ros.core.model import build_model, check_gammas, tau_bound_s
+from asagao_ros.core.scene import topology as topo
+from asagao_ros.core.dynamics.integrator import integrate, integrator_coefficients
+from asagao_ros.core.scene.springs import spring_forces
+from asagao_ros.core.scene.model import build_model, check_gammas, tau_bound_s
 from asagao_ros.core.simulation import step
-from asagao_ros.core.state import initial_state
-from asagao_ros.core.wilt import WiltSchedule, paper_contraction
+from asagao_ros.core.scene.state import initial_state
+from asagao_ros.core.scene.wilt import WiltSchedule, paper_contraction
 
 
 # ----- topology: the paper's Table 1 ------------------------------------------------
@@ -334,7 +335,7 @@ def test_the_box_pretests_skip_no_pair_the_exact_node_face_tests_act_on(seed):
     thickness, foot on the face) and the crossings (the exact test of every pair) they act
     on are exactly those of the exact tests alone, and the forces are bit for bit those
     of the active pairs alone."""
-    from asagao_ros.core import collision
+    from asagao_ros.core.dynamics import collision
     x_start, x, triangles, pair_node, pair_tri = _near_miss_scene(seed)
     thickness, stiffness = 5e-4, 30.0
     active = []
@@ -377,7 +378,7 @@ def test_the_near_pairs_keep_every_pair_that_can_act_while_nodes_stay_within_rea
     largest of its face corners'. With every node moved up to its own reach (face corners
     too; one reach for all in odd seeds), the forces are bit for bit those of all pairs,
     and a crossing is seen exactly when one exists among all pairs."""
-    from asagao_ros.core import collision
+    from asagao_ros.core.dynamics import collision
     x_build, _, triangles, pair_node, pair_tri = _near_miss_scene(seed)
     thickness, stiffness = 5e-4, 30.0
     rng = np.random.default_rng(100 + seed)
@@ -438,7 +439,7 @@ def test_grid_broad_phase_stays_small_when_a_node_is_flung_far_away():
     """A diverging run can throw a node kilometres off; the dense grid must not grow with
     the scene's extent (it once allocated gigabytes here) and must find the same pairs as
     the axis window."""
-    from asagao_ros.core.collision import build_candidate_pairs
+    from asagao_ros.core.dynamics.collision import build_candidate_pairs
     sim = Simulation(SimConfig(solver='dynamics', scene='pillar'))
     x = sim.positions.copy()
     far = int(sim.free_nodes[-1])
@@ -499,7 +500,7 @@ def test_a_seed_names_one_flower_and_two_seeds_two():
 def test_rest_length_factors_are_seeded_uniform_in_the_stated_band():
     """Factors lie in [1 - v, 1 + v], fill it (mean 1, spread v / sqrt 3), repeat per seed,
     and an amplitude outside [0, MAX_VARIATION] is refused with its name."""
-    from asagao_ros.core.variation import MAX_VARIATION, rest_length_factors
+    from asagao_ros.core.scene.variation import MAX_VARIATION, rest_length_factors
     f = rest_length_factors(20000, 0.05, 7)
     assert f.min() >= 0.95 and f.max() <= 1.05
     assert abs(f.mean() - 1.0) < 2e-3 and abs(f.std() - 0.05 / math.sqrt(3)) < 2e-3

@@ -9,8 +9,8 @@ import pytest
 from asagao_ros.core import SimConfig, Simulation
 from asagao_ros.core import audit
 from asagao_ros.core import descriptors as d
-from asagao_ros.core import topology as topo
-from asagao_ros.core.bloom import upright_pillar_positions
+from asagao_ros.core.scene import topology as topo
+from asagao_ros.core.scene.bloom import upright_pillar_positions
 
 
 # ----- known shapes -----------------------------------------------------------------------

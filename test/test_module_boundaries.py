@@ -68,7 +68,7 @@ def test_no_module_imports_a_private_name_of_a_sibling():
 
 
 def test_the_core_imports_no_ros():
-    for path in sorted((PACKAGE / 'core').glob('*.py')):
+    for path in sorted((PACKAGE / 'core').rglob('*.py')):
         tree = ast.parse(path.read_text(encoding='utf-8'))
         for node in ast.walk(tree):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else \

@@ -7,7 +7,9 @@ import os
 import numpy as np
 import pytest
 
-from asagao_ros.core import audit, contact, newton, projection
+from asagao_ros.core import audit
+from asagao_ros.core.newton import contact, solver as newton
+from asagao_ros.core.linalg import projection
 from asagao_ros.core.simulation import SimConfig, Simulation, newton_solve
 from asagao_ros.core.warmup import config_from_params_file
 
@@ -637,7 +639,7 @@ def test_the_fill_reducing_order_is_the_minimum_degree_order_of_a_complete_lu():
     Cuthill-McKee, in which the problem numbers its nodes)."""
     import scipy.sparse
     import scipy.sparse.linalg
-    from asagao_ros.core import block_cholesky
+    from asagao_ros.core.linalg import block_cholesky
     sim = Simulation(SimConfig(scene='flower'))
     problem = sim.state.moves.rest_problem
     n = problem.dof_count // 3

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from asagao_ros.core import newton
-from asagao_ros.core.model import newton_options
-from asagao_ros.core.opening import opening_progress
+from asagao_ros.core.newton import solver as newton
+from asagao_ros.core.scene.model import newton_options
+from asagao_ros.core.scene.opening import opening_progress
 from asagao_ros.core.simulation import SimConfig, Simulation
 
 # The opening ends at the rest state of the bloom's rest lengths (to the residual); the

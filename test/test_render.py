@@ -95,13 +95,13 @@ def _live_spacing_ns(overrides):
 
 
 def _crossings_per_frame(path, overrides=None):
-    """The exact edge-triangle count (core/audit.py) of every /asagao/flower frame of the
+    """The exact edge-triangle count (core/audit/) of every /asagao/flower frame of the
     recording, its node positions rebuilt from the Marker's TRIANGLE_LIST."""
     import numpy as np
     from asagao_ros import frames
     from asagao_ros.core import audit
     from asagao_ros.core import parameters as table
-    from asagao_ros.core.model import build_model
+    from asagao_ros.core.scene.model import build_model
     values = render.parameter_values(overrides)
     topology = build_model(table.config_from_values(values)).topology
     triangles = topology.triangles

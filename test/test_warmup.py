@@ -8,7 +8,8 @@ from pathlib import Path
 
 import yaml
 
-from asagao_ros.core import SimConfig, newton, warmup
+from asagao_ros.core import SimConfig, warmup
+from asagao_ros.core.newton import solver as newton
 from asagao_ros.core.simulation import Simulation
 
 REPO = Path(__file__).resolve().parents[1]

@@ -50,8 +50,8 @@ import numpy as np
 from numba import njit
 
 from . import audit
-from . import topology as topo
-from .kernels import spring_energy
+from .scene import topology as topo
+from .scene.springs import spring_energy
 
 # Rays across the mouth's diameter (a square grid, cell centres; those inside the disk
 # count): the aperture's resolution is one ray's share, 1 / 3,228.

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from .model import build_model
+from .scene.model import build_model
 from .simulation import SimConfig, Simulation
 
 

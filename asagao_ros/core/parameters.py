@@ -27,9 +27,9 @@ import math
 from dataclasses import dataclass
 
 from .clock import DEFAULT_PLANT_HOURS_PER_SECOND
-from .opening import START_STATES
-from .config import COLLISION_SCOPES, SCENES, SOLVERS, SimConfig
-from .variation import MAX_VARIATION
+from .scene.opening import START_STATES
+from .scene.config import COLLISION_SCOPES, SCENES, SOLVERS, SimConfig
+from .scene.variation import MAX_VARIATION
 
 DOUBLE, INTEGER, BOOL, STRING, DOUBLE_ARRAY = 'double', 'integer', 'bool', 'string', 'double[]'
 STARTUP, RESET, LIVE = 'startup', 'reset', 'live'

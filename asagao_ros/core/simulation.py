@@ -19,19 +19,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import audit, newton
-from .config import (COLLISION_SCOPES, SOLVERS, SimConfig,  # noqa: F401 (re-exported)
-                     validate_config)
-from .collision import build_candidate_pairs, contact_forces
-from .kernels import spring_energy, spring_forces
-from .model import (build_model, check_gammas, newton_options, relax_short_steps,
-                    tau_bound_s)
-from .opening import opening_colour_level, opening_progress
-from .penetration import count_embedded_nodes
-from .relaxation import (STAT_BASE_CONTACTS, STAT_CONTACTS, STAT_CROSSINGS, STAT_LAST_MOVE,
-                         STAT_REBUILDS, STAT_SETTLED, STAT_STEPS)
-from .state import (OPENING_EPS_H, contraction, initial_state, update_rest_lengths,
-                    use_moves)
+from . import audit
+from .newton import solver as newton
+from .scene.config import COLLISION_SCOPES, SOLVERS, SimConfig, validate_config
+from .dynamics.collision import build_candidate_pairs, contact_forces
+from .scene.springs import spring_energy, spring_forces
+from .scene.model import (build_model, check_gammas, newton_options, relax_short_steps,
+                          tau_bound_s)
+from .scene.opening import opening_colour_level, opening_progress
+from .audit.penetration import count_embedded_nodes
+from .dynamics.relaxation import (STAT_BASE_CONTACTS, STAT_CONTACTS, STAT_CROSSINGS,
+                                  STAT_LAST_MOVE, STAT_REBUILDS, STAT_SETTLED, STAT_STEPS)
+from .scene.state import (OPENING_EPS_H, contraction, initial_state, update_rest_lengths,
+                          use_moves)
 
 
 @dataclass
@@ -50,7 +50,7 @@ class LongStepReport:
     rebuilds: int = 0
     residual_n: float = math.nan  # [N] largest net force at the end (newton, quasi-static)
     stalled: bool = False         # the solver could lower the energy no further (round-off)
-    expansions: int = 0           # newton: full steps it doubled on (newton._expanded_step)
+    expansions: int = 0           # newton: full steps it doubled on (newton.solver._expanded_step)
 
 
 # ----- solver functions: (model, state) -----------------------------------------------------

@@ -23,10 +23,11 @@ import sys
 import tempfile
 import time
 
-from . import newton, parameters
+from .newton import solver as newton
+from . import parameters
 from .descriptors import describe
 from .player import Player
-from .model import bloom_cache_key, build_model
+from .scene.model import bloom_cache_key, build_model
 from .simulation import SOLVERS, SimConfig, Simulation
 
 # A tiny scene of each kind: D = 4 sections, one membrane column. The kernels' argument
@@ -61,7 +62,7 @@ def _sparse_newton(cfg):
     """A Simulation of ``cfg`` whose Newton solves factor every Hessian as a sparse
     matrix, for the duration.
 
-    A real scene takes the sparse branch (:func:`.newton._block_triplets` and
+    A real scene takes the sparse branch (:func:`.newton.solver._block_triplets` and
     :mod:`.block_cholesky`) only with more than ``BAND_WIDEN_MAX_DOF`` DOFs and a petal
     curled onto itself, which no tiny scene reaches in a few iterations; this one's
     Newton problem admits no band (bandwidth -1) and no widening, so that branch compiles

@@ -10,7 +10,7 @@ import numpy as np
 
 from . import topology as topo
 from .opening import START_STATES
-from .relaxation import SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST
+from ..dynamics.relaxation import SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST
 from .variation import MAX_VARIATION
 
 SCENES = ('pillar', 'flower')

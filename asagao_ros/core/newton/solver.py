@@ -68,8 +68,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 from threadpoolctl import ThreadpoolController
 
-from . import block_cholesky, contact, projection
-from .kernels import spring_energy
+from ..linalg import block_cholesky, projection
+from . import contact
+from ..scene.springs import spring_energy
 
 ARMIJO_C = 1e-4
 # The Levenberg-Marquardt shift [N/m]: raised 10x after a step cut below half its

@@ -20,15 +20,16 @@ from functools import cached_property
 
 import numpy as np
 
-from . import audit, newton
+from .. import audit
+from ..newton import solver as newton
 from . import topology as topo
 from .bloom import (assemble_flower, bloom_rest_factors, place_radially,
                     upright_pillar_positions)
-from .collision import interior_cross_sections
+from ..dynamics.collision import interior_cross_sections
 from .config import spring_constants, validate_config
-from .kernels import integrator_coefficients
-from .relaxation import SCOPE_NONE, relax
-from .stability import largest_stiffness_eigenvalue, stable_tau
+from ..dynamics.integrator import integrator_coefficients
+from ..dynamics.relaxation import SCOPE_NONE, relax
+from ..dynamics.stability import largest_stiffness_eigenvalue, stable_tau
 from .variation import rest_length_factors
 
 # The bent pillar of the bloom is relaxed far tighter than a fade's delta_x: the

@@ -15,7 +15,7 @@ import numpy as np
 from . import topology as topo
 from .config import SimConfig
 from .opening import opening_progress, opening_rest_lengths
-from .parameters import PARAMETERS
+from ..parameters import PARAMETERS
 from .wilt import WiltSchedule
 
 # Plant times this close to full bloom are full bloom [h] (sums of long steps are not exact).

@@ -14,7 +14,8 @@ from numba import njit
 from .collision import (any_crossing, build_candidate_pairs, clamp_to_base_plane,
                         contact_forces, count_crossings, near_pairs, pair_distance_bounds,
                         resolve_contacts)
-from .kernels import integrate, spring_forces
+from .integrator import integrate
+from ..scene.springs import spring_forces
 
 # How much farther [m] than a node has moved since the list build its near pairs reach:
 # each refresh is a pass over the candidates, a larger reach keeps more of them.

@@ -1,0 +1,351 @@
+"""Surface self-intersections: every (surface edge, surface triangle) pair sharing no
+node where the edge passes through the triangle, decided by exact signs; and the
+welding of a published TRIANGLE_LIST back into an indexed mesh.
+"""
+import numpy as np
+from numba import njit
+from .predicates import UNSURE, orient3d_exact, orient3d_filter, row_tuple
+
+@njit(cache=True)
+def _segment_crosses_triangle(p, q, a, b, c):
+    # Segment p-q against triangle a, b, c (coordinate tuples): strictly opposite sides of
+    # the plane, and the line strictly inside all three edges. A zero anywhere (an
+    # endpoint on the plane, the line through an edge or a corner, a degenerate triangle
+    # or segment) is a touch, not a crossing. Filtered signs first: most pairs are
+    # rejected by a certain sign, and the exact evaluation is paid only by a pair that
+    # still could cross.
+    sp = orient3d_filter(a, b, c, p)
+    sq = orient3d_filter(a, b, c, q)
+    if sp != UNSURE and sp == sq:
+        return False
+    s1 = orient3d_filter(p, q, a, b)
+    s2 = orient3d_filter(p, q, b, c)
+    if s1 != UNSURE and s2 != UNSURE and s1 != s2:
+        return False
+    s3 = orient3d_filter(p, q, c, a)
+    if s3 != UNSURE and ((s1 != UNSURE and s1 != s3) or (s2 != UNSURE and s2 != s3)):
+        return False
+    if sp == UNSURE:
+        sp = orient3d_exact(a, b, c, p)
+    if sp == 0:
+        return False
+    if sq == UNSURE:
+        sq = orient3d_exact(a, b, c, q)
+    if sq == 0 or sq == sp:
+        return False
+    if s1 == UNSURE:
+        s1 = orient3d_exact(p, q, a, b)
+    if s1 == 0:
+        return False
+    if s2 == UNSURE:
+        s2 = orient3d_exact(p, q, b, c)
+    if s2 != s1:
+        return False
+    if s3 == UNSURE:
+        s3 = orient3d_exact(p, q, c, a)
+    return s3 == s1
+
+
+# ----- surface self-intersections -------------------------------------------------------
+@njit(cache=True)
+def _unique_edges(tris):
+    # Sorted unique (min, max) node pairs of the triangle sides, via one int64 key each.
+    n = tris.shape[0]
+    base = 1
+    for f in range(n):
+        for k in range(3):
+            base = max(base, tris[f, k] + 1)
+    key = np.empty(3 * n, dtype=np.int64)
+    for f in range(n):
+        for k in range(3):
+            i = tris[f, k]
+            j = tris[f, (k + 1) % 3]
+            key[3 * f + k] = min(i, j) * base + max(i, j)
+    key.sort()
+    out = np.empty((3 * n, 2), dtype=np.int32)
+    m = 0
+    for k in range(3 * n):
+        if k == 0 or key[k] != key[k - 1]:
+            out[m, 0] = key[k] // base
+            out[m, 1] = key[k] % base
+            m += 1
+    return out[:m].copy()
+
+
+def surface_edges(triangles):
+    """Unique undirected edges of a triangle list.
+
+    ``triangles`` int [triangle_count, 3]. Returns int32 [edge_count, 2], each row sorted
+    (smaller node first), rows in lexicographic order.
+    """
+    return _unique_edges(np.ascontiguousarray(triangles, dtype=np.int64).reshape(-1, 3))
+
+
+def _triangle_edge_index(triangles, edges):
+    """[triangle_count, 3] index into ``edges`` of each triangle side, -1 if absent."""
+    tris = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    base = int(max(tris.max(initial=-1), edges.max(initial=-1))) + 1
+    ekey = np.minimum(edges[:, 0], edges[:, 1]) * base + np.maximum(edges[:, 0], edges[:, 1])
+    order = np.argsort(ekey, kind='stable')
+    sorted_key = ekey[order]
+    side = np.stack([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]], axis=1)  # [T, 3, 2]
+    tkey = side.min(axis=2) * base + side.max(axis=2)
+    pos = np.searchsorted(sorted_key, tkey)
+    pos = np.minimum(pos, max(sorted_key.shape[0] - 1, 0))
+    if sorted_key.shape[0] == 0:
+        return np.full(tkey.shape, -1, dtype=np.int64)
+    found = sorted_key[pos] == tkey
+    return np.where(found, order[pos], -1)
+
+
+@njit(cache=True)
+def _boxes(x, items, width):
+    # Axis-aligned boxes [count, 6] (lo xyz, hi xyz) of node tuples of ``width`` nodes.
+    n = items.shape[0]
+    box = np.empty((n, 6))
+    for f in range(n):
+        for d in range(3):
+            lo = x[items[f, 0], d]
+            hi = lo
+            for k in range(1, width):
+                v = x[items[f, k], d]
+                lo = min(lo, v)
+                hi = max(hi, v)
+            box[f, d] = lo
+            box[f, 3 + d] = hi
+    return box
+
+
+@njit(cache=True)
+def _record(e, f, edge_hit, tri_hit, pairs, count):
+    # A crossing: flags, and the pair itself while there is room.
+    edge_hit[e] = 1
+    tri_hit[f] = 1
+    if count < pairs.shape[0]:
+        pairs[count, 0] = e
+        pairs[count, 1] = f
+    return count + 1
+
+
+@njit(cache=True, inline='always')
+def _cell_of(v, origin, inv_h, dim):
+    # Grid index of coordinate v: fl((v - origin) * inv_h) is monotone in v, so two
+    # intervals that overlap get index ranges that overlap.
+    k = int((v - origin) * inv_h)
+    if k < 0:
+        return 0
+    if k >= dim:
+        return dim - 1
+    return k
+
+
+@njit(cache=True)
+def _grid_crossings(x, edges, triangles, edge_hit, tri_hit, pairs):
+    """Uniform-grid broad phase over edge and triangle boxes, exact narrow phase.
+
+    Every triangle is binned in all grid cells its axis-aligned box touches; an edge is
+    tested against the triangles binned in the cells its own box touches, once each, and
+    only where the two boxes overlap or touch. Two boxes that overlap share a grid cell
+    (the cell index is a monotone function of the coordinate), so only pairs with disjoint
+    boxes are skipped. Returns the crossing count.
+    """
+    ne = edges.shape[0]
+    nt = triangles.shape[0]
+    if ne == 0 or nt == 0:
+        return 0
+    ebox = _boxes(x, edges, 2)
+    tbox = _boxes(x, triangles, 3)
+    lo = np.empty(3)
+    hi = np.empty(3)
+    size = 0.0
+    for d in range(3):
+        lo[d] = min(tbox[:, d].min(), ebox[:, d].min())
+        hi[d] = max(tbox[:, 3 + d].max(), ebox[:, 3 + d].max())
+    for f in range(nt):
+        size += max(tbox[f, 3] - tbox[f, 0], max(tbox[f, 4] - tbox[f, 1], tbox[f, 5] - tbox[f, 2]))
+    # Cells half a triangle across (measured fastest on the flower: fewer triangles per
+    # cell, each binned in a few more cells). At most 128 cells per axis, so a huge
+    # outlier cannot make the grid huge.
+    h = 0.5 * size / nt
+    dim = np.ones(3, dtype=np.int64)
+    inv_h = np.zeros(3)
+    for d in range(3):
+        extent = hi[d] - lo[d]
+        if h > 0.0 and extent > 0.0:
+            dim[d] = min(128, max(1, int(extent / h) + 1))
+            inv_h[d] = dim[d] / extent
+    nx, ny, nz = dim[0], dim[1], dim[2]
+    start = np.zeros(nx * ny * nz + 1, dtype=np.int64)
+    trange = np.empty((nt, 6), dtype=np.int64)
+    for f in range(nt):
+        for d in range(3):
+            trange[f, d] = _cell_of(tbox[f, d], lo[d], inv_h[d], dim[d])
+            trange[f, 3 + d] = _cell_of(tbox[f, 3 + d], lo[d], inv_h[d], dim[d])
+        for i in range(trange[f, 0], trange[f, 3] + 1):
+            for j in range(trange[f, 1], trange[f, 4] + 1):
+                for k in range(trange[f, 2], trange[f, 5] + 1):
+                    start[(i * ny + j) * nz + k + 1] += 1
+    for cell in range(nx * ny * nz):
+        start[cell + 1] += start[cell]
+    fill = start[:-1].copy()
+    binned = np.empty(start[-1], dtype=np.int64)
+    for f in range(nt):
+        for i in range(trange[f, 0], trange[f, 3] + 1):
+            for j in range(trange[f, 1], trange[f, 4] + 1):
+                for k in range(trange[f, 2], trange[f, 5] + 1):
+                    cell = (i * ny + j) * nz + k
+                    binned[fill[cell]] = f
+                    fill[cell] += 1
+    seen = np.full(nt, -1, dtype=np.int64)  # the last edge each triangle was tested with
+    count = 0
+    for e in range(ne):
+        p = edges[e, 0]
+        q = edges[e, 1]
+        pp = row_tuple(x, p)
+        qq = row_tuple(x, q)
+        # The edge's box in locals: the stores to seen[] below would otherwise force
+        # reloads (no aliasing information between the arrays).
+        ex0 = ebox[e, 0]
+        ey0 = ebox[e, 1]
+        ez0 = ebox[e, 2]
+        ex1 = ebox[e, 3]
+        ey1 = ebox[e, 4]
+        ez1 = ebox[e, 5]
+        i0 = _cell_of(ebox[e, 0], lo[0], inv_h[0], nx)
+        i1 = _cell_of(ebox[e, 3], lo[0], inv_h[0], nx)
+        j0 = _cell_of(ebox[e, 1], lo[1], inv_h[1], ny)
+        j1 = _cell_of(ebox[e, 4], lo[1], inv_h[1], ny)
+        k0 = _cell_of(ebox[e, 2], lo[2], inv_h[2], nz)
+        k1 = _cell_of(ebox[e, 5], lo[2], inv_h[2], nz)
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                for k in range(k0, k1 + 1):
+                    cell = (i * ny + j) * nz + k
+                    for m in range(start[cell], start[cell + 1]):
+                        f = binned[m]
+                        if seen[f] == e:
+                            continue
+                        seen[f] = e
+                        # One branch for the six comparisons (& does not short-circuit).
+                        if ((ex0 > tbox[f, 3]) | (tbox[f, 0] > ex1) | (ey0 > tbox[f, 4])
+                                | (tbox[f, 1] > ey1) | (ez0 > tbox[f, 5]) | (tbox[f, 2] > ez1)):
+                            continue
+                        a = triangles[f, 0]
+                        b = triangles[f, 1]
+                        c = triangles[f, 2]
+                        if p == a or p == b or p == c or q == a or q == b or q == c:
+                            continue  # sharing a node: never a crossing
+                        if _segment_crosses_triangle(pp, qq, row_tuple(x, a), row_tuple(x, b),
+                                                     row_tuple(x, c)):
+                            count = _record(e, f, edge_hit, tri_hit, pairs, count)
+    return count
+
+
+@njit(cache=True)
+def _brute_crossings(x, edges, triangles, edge_hit, tri_hit, pairs):
+    # Every (edge, triangle) pair, no broad phase: the reference for the grid.
+    count = 0
+    for e in range(edges.shape[0]):
+        p = edges[e, 0]
+        q = edges[e, 1]
+        for f in range(triangles.shape[0]):
+            a = triangles[f, 0]
+            b = triangles[f, 1]
+            c = triangles[f, 2]
+            if p == a or p == b or p == c or q == a or q == b or q == c:
+                continue
+            if _segment_crosses_triangle(row_tuple(x, p), row_tuple(x, q), row_tuple(x, a), row_tuple(x, b),
+                                         row_tuple(x, c)):
+                count = _record(e, f, edge_hit, tri_hit, pairs, count)
+    return count
+
+
+def _run_crossings(kernel, x, triangles, edges, max_pairs):
+    x = np.ascontiguousarray(x, dtype=np.float64).reshape(-1, 3)
+    if not np.all(np.isfinite(x)):
+        raise ValueError('positions must be finite to be audited')
+    tris = np.ascontiguousarray(triangles, dtype=np.int64).reshape(-1, 3)
+    if edges is None:
+        edges = surface_edges(tris)
+    edges = np.ascontiguousarray(edges, dtype=np.int64).reshape(-1, 2)
+    edge_hit = np.zeros(edges.shape[0], dtype=np.int8)
+    tri_hit = np.zeros(tris.shape[0], dtype=np.int8)
+    pairs = np.empty((max_pairs, 2), dtype=np.int64)
+    count = kernel(x, edges, tris, edge_hit, tri_hit, pairs)
+    if count > max_pairs:  # more crossings than room: the rare case pays a second pass
+        edge_hit[:] = 0
+        tri_hit[:] = 0
+        pairs = np.empty((count, 2), dtype=np.int64)
+        kernel(x, edges, tris, edge_hit, tri_hit, pairs)
+    involved = tri_hit.astype(bool)
+    if edge_hit.any():
+        side = _triangle_edge_index(tris, edges)
+        owns = np.zeros(side.shape, dtype=bool)
+        valid = side >= 0
+        owns[valid] = edge_hit[side[valid]].astype(bool)
+        involved |= owns.any(axis=1)
+    return int(count), int(involved.sum()), pairs[:count].copy()
+
+
+def self_intersections(x, triangles, edges=None):
+    """Count the surface's self-intersections.
+
+    ``x`` [node_count, 3] m; ``triangles`` int [triangle_count, 3]; ``edges`` int
+    [edge_count, 2] (default :func:`surface_edges` of ``triangles``).
+
+    Returns ``(pair_count, triangles_involved)``: the number of (edge, triangle) pairs that
+    share no node and where the edge segment passes through the triangle, over every such
+    pair of the mesh; and the number of distinct triangles in such a pair, as the pierced
+    triangle or as a triangle owning the crossing edge. Two triangles that pass through
+    each other generically give two pairs (the two ends of their intersection segment).
+
+    The test is exact (signs of :func:`orient3d`): the endpoints strictly on opposite sides
+    of the triangle's plane and the segment's line strictly inside the triangle's three
+    edges. Degenerate contact counts as no crossing: an endpoint exactly on the plane, the
+    segment exactly through an edge or a corner of the triangle, coplanar overlap, a
+    zero-area triangle. Any displacement that makes such a contact a transversal crossing
+    makes it counted. Skipping the pairs that share a node loses nothing geometric (such
+    an edge meets the triangle at the shared node, a touch) and keeps neighbours out of
+    the exact arithmetic. The broad phase (a uniform grid of axis-aligned boxes) skips only
+    pairs whose boxes are disjoint, so the result equals the all-pairs test's.
+
+    Raises ValueError on non-finite positions.
+    """
+    count, involved, _ = _run_crossings(_grid_crossings, x, triangles, edges, 256)
+    return count, involved
+
+
+def self_intersection_pairs(x, triangles, edges=None):
+    """The crossing (edge index, triangle index) pairs of :func:`self_intersections`,
+    int64 [pair_count, 2] in no particular order; edge indices refer to ``edges`` (default
+    :func:`surface_edges` of ``triangles``). For finding where a mesh goes wrong."""
+    return _run_crossings(_grid_crossings, x, triangles, edges, 256)[2]
+
+
+def _self_intersections_brute(x, triangles, edges=None):
+    """:func:`self_intersections` by testing all pairs; returns
+    ``(pair_count, triangles_involved, pairs)``. Quadratic: for tests only."""
+    return _run_crossings(_brute_crossings, x, triangles, edges, 256)
+
+
+
+# ----- marker welding -------------------------------------------------------------------
+def weld_points(points, decimals=12):
+    """An indexed mesh from a TRIANGLE_LIST (as in a visualization_msgs Marker).
+
+    ``points`` float [3t, 3] m, three vertices per triangle. Vertices are merged when their
+    coordinates are equal after rounding to ``decimals`` decimal places (``None``: exactly
+    equal); -0.0 and 0.0 are one value. Returns ``(nodes [n, 3], triangles [t, 3] int32)``,
+    nodes in lexicographic order of the rounded coordinates (the first vertex's exact
+    coordinates are kept). Rounding can split two vertices a rounding boundary falls
+    between; for a Marker filled from float64 positions the copies are bit-identical, and
+    that cannot happen.
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if pts.shape[0] % 3:
+        raise ValueError(f'a TRIANGLE_LIST needs 3 points per triangle, got {pts.shape[0]}')
+    key = pts if decimals is None else np.round(pts, decimals)
+    key = key + 0.0  # -0.0 -> 0.0
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    return pts[first].copy(), inverse.reshape(-1, 3).astype(np.int32)

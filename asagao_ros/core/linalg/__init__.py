@@ -1,0 +1,2 @@
+"""Linear algebra of the Newton solver: 3x3 block Cholesky and PSD projections.
+"""
