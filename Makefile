@@ -44,7 +44,7 @@ $(STAMP): $(REQS) setup.py setup.cfg
 WARM := $(VENV)/.numba-warm
 WARM_SCENES := params/flower.yaml
 
-$(WARM): $(STAMP) $(wildcard asagao_ros/core/*.py) $(WARM_SCENES)
+$(WARM): $(STAMP) $(wildcard asagao_ros/core/*.py asagao_ros/core/*/*.py) $(WARM_SCENES)
 	$(PY) -m asagao_ros.core.warmup --quiet $(addprefix --params-file ,$(WARM_SCENES))
 	touch $@
 
