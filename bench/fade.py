@@ -1,7 +1,11 @@
 """Fade a scene for the whole plant time and report every long step.
 
-    python bench/fade.py --scene flower [--gamma-inner 0.7] [--gamma-outer 0.05] [--solver newton]
-                         [--residual-tolerance-n 1e-7] [--json] [--plot FILE]
+    python bench/fade.py [--params params/fast.yaml] [--scene flower] [--gamma-inner 0.7]
+                         [--gamma-outer 0.05] [--solver newton] [--residual-tolerance-n 1e-7]
+                         [--json] [--plot FILE]
+
+``--params FILE`` starts from a ROS 2 params file (any preset in params/, checked as the
+node checks it); the other options override it; without it the defaults are the node's.
 
 Prints, per long step: short steps, wall time, penetrations (nodes inside the petal
 material of a part they are not attached to; must be 0), self-intersections (pairs of a
@@ -37,14 +41,17 @@ from asagao_ros.core.descriptors import PROFILE_HEIGHTS_M, describe  # noqa: E40
 PAPER_WALL_S = {'flower': 440 * 60.0, 'pillar': 14 * 60.0}
 
 
-def run(scene, *, gamma_inner=None, gamma_outer=None, end_hours=None, overrides=None):
-    """Run one fade; returns the JSON-ready report dict."""
+def run(scene=None, *, gamma_inner=None, gamma_outer=None, end_hours=None, overrides=None,
+        params_file=None):
+    """Run one fade of ``params_file``'s configuration (default: the node's defaults) with
+    ``scene`` and the other arguments overriding it; returns the JSON-ready report dict."""
     changes = dict(overrides or {})
     if gamma_inner is not None:
         changes['gamma_inner'] = gamma_inner
     if gamma_outer is not None:
         changes['gamma_outer'] = gamma_outer
-    cfg = SimConfig(scene=scene, **changes)
+    cfg = _common.scene_config(scene, params_file, **changes)
+    scene = cfg.scene
     sim = Simulation(cfg)
     end = cfg.fade_duration_h if end_hours is None else end_hours
     # The bloom's tetrahedron orientations are what "not inverted" means later.
@@ -115,14 +122,17 @@ def _aperture_text(descriptors):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--scene', default='flower', choices=('pillar', 'flower'))
+    parser.add_argument('--params', metavar='FILE',
+                        help='a ROS 2 params file to start from (e.g. params/fast.yaml)')
+    parser.add_argument('--scene', choices=('pillar', 'flower'),
+                        help="the scene (default: the params file's, else flower)")
     parser.add_argument('--gamma-inner', type=float)
     parser.add_argument('--gamma-outer', type=float)
     parser.add_argument('--end-hours', type=float)
-    parser.add_argument('--solver', choices=('dynamics', 'newton', 'quasistatic'),
+    parser.add_argument('--solver', choices=('dynamics', 'newton'),
                         help='how each long step reaches rest (default: the config\'s)')
     parser.add_argument('--residual-tolerance-n', type=float,
-                        help='newton / quasistatic stopping rule [N] (default: the config\'s)')
+                        help='the newton stopping rule [N] (default: the config\'s)')
     parser.add_argument('--json', action='store_true', help='print only the JSON report')
     parser.add_argument('--plot', metavar='FILE',
                         help='write a PNG of the aperture and diameter over plant time')
@@ -131,7 +141,7 @@ def main(argv=None):
     Simulation(SimConfig(scene='pillar', max_short_steps=1)).long_step()
     start = time.perf_counter()
     result = run(args.scene, gamma_inner=args.gamma_inner, gamma_outer=args.gamma_outer,
-                 end_hours=args.end_hours,
+                 end_hours=args.end_hours, params_file=args.params,
                  overrides={k: v for k, v in (('solver', args.solver),
                                               ('residual_tolerance_n',
                                                args.residual_tolerance_n)) if v is not None})
@@ -159,7 +169,7 @@ def main(argv=None):
     ratio = result['paper_ratio']  # None when no long step ran (--end-hours 0)
     if args.plot:
         print(f'wrote {args.plot}')
-    print(f"total wall {result['total_wall_s']:.3f} s; paper {PAPER_WALL_S[args.scene]:.0f} s; "
+    print(f"total wall {result['total_wall_s']:.3f} s; paper {PAPER_WALL_S[result['scene']]:.0f} s; "
           f"ratio {'-' if ratio is None else format(ratio, '.0f')}")
 
 
