@@ -266,8 +266,7 @@ def config_of(params_file, overrides=()):
             raise ValueError(reason)
         values[name] = value
     cfg = parameters.config_from_values(values)
-    from .core.scene.config import validate_config
-    validate_config(cfg)
+    parameters.check_config(cfg)
     return cfg
 
 

@@ -242,6 +242,11 @@ class FoxgloveBridge(Node):
 
         self._param_clients = {node: AsyncParameterClient(self, node)
                                for node in self.bridged_nodes}
+        # The bridged nodes' parameter values as last seen ({node: {name: ParameterValue
+        # msg}}, under _lock): from getParameters replies and /parameter_events. A set
+        # takes a value's ROS type and a refused value's old value from here, so it is one
+        # round trip to the node.
+        self._known = {node: {} for node in self.bridged_nodes}
         #: Foxglove service name -> (ROS client, service class).
         self.forwarded_services = {}
         for node in self.bridged_nodes:
@@ -333,6 +338,12 @@ class FoxgloveBridge(Node):
         event = deserialize_message(bytes(data), ParameterEvent)
         if event.node not in self.bridged_nodes:
             return
+        with self._lock:
+            known = self._known[event.node]
+            for param in list(event.new_parameters) + list(event.changed_parameters):
+                known[param.name] = param.value
+            for param in event.deleted_parameters:
+                known.pop(param.name, None)
         updates = []
         for param in list(event.new_parameters) + list(event.changed_parameters):
             value = from_ros_value(param.value)
@@ -379,7 +390,10 @@ class FoxgloveBridge(Node):
         client = self._parameter_client(node)
         response = self._wait(client.get_parameters(list(names)),
                               f'getting parameters of {node}')
-        return dict(zip(names, response.values))
+        values = dict(zip(names, response.values))
+        with self._lock:
+            self._known[node].update(values)
+        return values
 
     def get_parameters(self, full_names=()):
         """``[(full name, value, type hint)]`` of the named parameters, or of every
@@ -408,7 +422,11 @@ class FoxgloveBridge(Node):
         """Set ``[(full name, value, type hint)]`` on the nodes, each through the node's own
         validation. Returns ``(values, refusals)``: every named parameter's value afterwards
         (a refused one keeps its old value) and one sentence per refusal, with the node's
-        reason. Raises BridgeError when a node cannot be reached."""
+        reason. Raises BridgeError when a node cannot be reached.
+
+        One round trip per node: the set itself. The values' ROS types and the old values
+        come from what the bridge has seen (:attr:`_known`); only names it has never seen
+        (a set before any getParameters) are fetched first."""
         by_node = {}
         refusals = []
         for full, value, hint in requested:
@@ -421,7 +439,13 @@ class FoxgloveBridge(Node):
         values = []
         for node, items in by_node.items():
             names = [name for _, name, _, _ in items]
-            before = self._get(node, names)
+            with self._lock:
+                before = {name: self._known[node][name] for name in names
+                          if name in self._known[node]}
+            unseen = [name for name in names if name not in before]
+            if unseen:
+                before.update(self._get(node, unseen))
+            after = dict(before)
             params = []
             for full, name, value, hint in items:
                 if value is None:
@@ -436,12 +460,18 @@ class FoxgloveBridge(Node):
                 client = self._parameter_client(node)
                 response = self._wait(client.set_parameters([p for _, p in params]),
                                       f'setting parameters of {node}')
+                accepted = {}
                 for (full, param), result in zip(params, response.results):
-                    if not result.successful:
+                    if result.successful:
+                        accepted[param.name] = param.get_parameter_value()
+                    else:
                         refusals.append(f'{full} = {_shown(param.value)} refused by {node}: '
                                         f'{result.reason or "no reason given"}')
-            for name, value_msg in self._get(node, names).items():
-                value = from_ros_value(value_msg)
+                after.update(accepted)
+                with self._lock:
+                    self._known[node].update(accepted)
+            for name in names:
+                value = from_ros_value(after[name])
                 if value is not None:
                     values.append((f'{node}.{name}',) + value)
         return values, refusals

@@ -28,6 +28,7 @@ ignore the padding bytes; every other byte, and the length, is identical.
 """
 import operator
 import struct
+from typing import NamedTuple
 
 import numpy as np
 
@@ -177,30 +178,51 @@ def _string(value, name):
     return value.encode('utf-8')
 
 
-def _normalise(stamp_sec, stamp_nanosec, frame_id, ns, marker_id, points, colors,
-               position, orientation, scale, color, action, marker_type, frame_locked,
-               lifetime_sec, lifetime_nanosec):
-    """Validate and convert every argument of :func:`encode_marker` (dict of fields)."""
-    if not isinstance(frame_locked, (bool, np.bool_)):
-        raise ValueError(f'frame_locked must be a bool, got {type(frame_locked).__name__}')
-    pts = _points(points)
+class MarkerFields(NamedTuple):
+    """The arguments of :func:`encode_marker` and :func:`build_marker_message`, as given
+    (units and shapes as documented there)."""
+
+    stamp_sec: object
+    stamp_nanosec: object
+    frame_id: object
+    ns: object
+    marker_id: object
+    points: object
+    colors: object
+    position: object
+    orientation: object
+    scale: object
+    color: object
+    action: object
+    marker_type: object
+    frame_locked: object
+    lifetime_sec: object
+    lifetime_nanosec: object
+
+
+def _normalise(raw):
+    """Validate and convert every field of ``raw`` (:class:`MarkerFields`); a dict of
+    the converted fields."""
+    if not isinstance(raw.frame_locked, (bool, np.bool_)):
+        raise ValueError(f'frame_locked must be a bool, got {type(raw.frame_locked).__name__}')
+    pts = _points(raw.points)
     return {
-        'stamp_sec': _integer(stamp_sec, _INT32, 'stamp_sec'),
-        'stamp_nanosec': _integer(stamp_nanosec, _UINT32, 'stamp_nanosec'),
-        'frame_id': _string(frame_id, 'frame_id'),
-        'ns': _string(ns, 'ns'),
-        'marker_id': _integer(marker_id, _INT32, 'marker_id'),
-        'marker_type': _integer(marker_type, _INT32, 'marker_type'),
-        'action': _integer(action, _INT32, 'action'),
+        'stamp_sec': _integer(raw.stamp_sec, _INT32, 'stamp_sec'),
+        'stamp_nanosec': _integer(raw.stamp_nanosec, _UINT32, 'stamp_nanosec'),
+        'frame_id': _string(raw.frame_id, 'frame_id'),
+        'ns': _string(raw.ns, 'ns'),
+        'marker_id': _integer(raw.marker_id, _INT32, 'marker_id'),
+        'marker_type': _integer(raw.marker_type, _INT32, 'marker_type'),
+        'action': _integer(raw.action, _INT32, 'action'),
         'points': pts,
-        'colors': _colors(colors, pts.shape[0]),
-        'position': _vector(position, 3, 'position'),
-        'orientation': _vector(orientation, 4, 'orientation'),
-        'scale': _vector(scale, 3, 'scale'),
-        'color': _vector(color, 4, 'color', np.float32),
-        'frame_locked': bool(frame_locked),
-        'lifetime_sec': _integer(lifetime_sec, _INT32, 'lifetime_sec'),
-        'lifetime_nanosec': _integer(lifetime_nanosec, _UINT32, 'lifetime_nanosec'),
+        'colors': _colors(raw.colors, pts.shape[0]),
+        'position': _vector(raw.position, 3, 'position'),
+        'orientation': _vector(raw.orientation, 4, 'orientation'),
+        'scale': _vector(raw.scale, 3, 'scale'),
+        'color': _vector(raw.color, 4, 'color', np.float32),
+        'frame_locked': bool(raw.frame_locked),
+        'lifetime_sec': _integer(raw.lifetime_sec, _INT32, 'lifetime_sec'),
+        'lifetime_nanosec': _integer(raw.lifetime_nanosec, _UINT32, 'lifetime_nanosec'),
     }
 
 
@@ -287,9 +309,12 @@ def encode_marker(*, stamp_sec, stamp_nanosec, frame_id, ns, marker_id, points, 
     :raises ValueError: on a wrong shape, non-finite value, out-of-range integer or
         invalid string.
     """
-    f = _normalise(stamp_sec, stamp_nanosec, frame_id, ns, marker_id, points, colors,
-                   position, orientation, scale, color, action, marker_type,
-                   frame_locked, lifetime_sec, lifetime_nanosec)
+    f = _normalise(MarkerFields(
+        stamp_sec=stamp_sec, stamp_nanosec=stamp_nanosec, frame_id=frame_id, ns=ns,
+        marker_id=marker_id, points=points, colors=colors, position=position,
+        orientation=orientation, scale=scale, color=color, action=action,
+        marker_type=marker_type, frame_locked=frame_locked, lifetime_sec=lifetime_sec,
+        lifetime_nanosec=lifetime_nanosec))
     frame, name = f['frame_id'], f['ns']
     pts, cols = f['points'], f['colors']
 
@@ -350,9 +375,12 @@ def build_marker_message(*, stamp_sec, stamp_nanosec, frame_id, ns, marker_id, p
     from std_msgs.msg import ColorRGBA
     from visualization_msgs.msg import Marker
 
-    f = _normalise(stamp_sec, stamp_nanosec, frame_id, ns, marker_id, points, colors,
-                   position, orientation, scale, color, action, marker_type,
-                   frame_locked, lifetime_sec, lifetime_nanosec)
+    f = _normalise(MarkerFields(
+        stamp_sec=stamp_sec, stamp_nanosec=stamp_nanosec, frame_id=frame_id, ns=ns,
+        marker_id=marker_id, points=points, colors=colors, position=position,
+        orientation=orientation, scale=scale, color=color, action=action,
+        marker_type=marker_type, frame_locked=frame_locked, lifetime_sec=lifetime_sec,
+        lifetime_nanosec=lifetime_nanosec))
     m = Marker()
     m.header.stamp.sec = f['stamp_sec']
     m.header.stamp.nanosec = f['stamp_nanosec']

@@ -36,6 +36,7 @@ import signal
 import sys
 import threading
 import time
+from typing import NamedTuple
 
 from asagao_ros import diagnostics, recording, replay, topics
 from asagao_ros.core import Simulation
@@ -319,6 +320,9 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
         return diagnostics.build_diagnostic_array(
             node_name=NODE_NAME, values=status, stamp_sec=sec, stamp_nanosec=nanosec)
 
+    timeline = _Timeline(origin_h=origin_h, frame_h=frame_h, start_ns=start_ns,
+                         plant_hours_per_second=rate, checker=checker, checked=checked,
+                         marker_of=marker_of, diagnostics_of=diagnostics_of)
     while True:
         begin = time.perf_counter()
         iterates = None
@@ -339,9 +343,8 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
         wilt = sim.node_wilt()
         count_now = sim.penetrations() if penetrations else None
         if live and last is not None:
-            yield from _between(sim, last, iterates, checker, checked, report, origin_h,
-                                frame_h, start_ns, rate, count, marker_of, diagnostics_of,
-                                wilt, long_index)
+            yield from _between(timeline, sim, last, iterates, report, count, wilt,
+                                long_index)
             count += len(replay.frame_times(last[0], sim.plant_time_h, origin_h, frame_h))
             # The rest state's frame counts its long step's solve, not the frames between.
             begin = time.perf_counter() - solve_s
@@ -363,19 +366,36 @@ def fade_frames(sim, *, end_hours, start_ns, values, max_short_steps=None, stop=
         long_index += 1
 
 
-def _between(sim, last, iterates, checker, checked, report, origin_h, frame_h, start_ns,
-             rate, first_index, marker_of, diagnostics_of, wilt, long_index):
+class _Timeline(NamedTuple):
+    """What every live frame of one fade shares (:func:`fade_frames`): its plant-time
+    origin [h] and frame length [h], the first stamp [ns] and plant hours per second of
+    the mapping to ROS time, the segment checker and whether the path is checked, and the
+    functions making a frame's Marker and DiagnosticArray."""
+
+    origin_h: float
+    frame_h: float
+    start_ns: int
+    plant_hours_per_second: float
+    checker: object
+    checked: bool
+    marker_of: object
+    diagnostics_of: object
+
+
+def _between(timeline, sim, last, iterates, report, first_index, wilt, long_index):
     """The live frames strictly between the rest state ``last`` and ``sim``'s (see
     :func:`fade_frames`): on :func:`replay.long_step_path`'s path, at the fraction of the
     long step's plant time each frame's is."""
     begin = time.perf_counter()
     t_a, x_a, wilt_a, count_a = last
     t_b = sim.plant_time_h
-    times = replay.frame_times(t_a, t_b, origin_h, frame_h)
+    origin_h, marker_of = timeline.origin_h, timeline.marker_of
+    diagnostics_of = timeline.diagnostics_of
+    times = replay.frame_times(t_a, t_b, origin_h, timeline.frame_h)
     if not times:
         return
-    kind, path, keep = replay.long_step_path(x_a, sim.positions, iterates, checker,
-                                             checked=checked)
+    kind, path, keep = replay.long_step_path(x_a, sim.positions, iterates, timeline.checker,
+                                             checked=timeline.checked)
     steps = report.short_steps
     # Between rest states the solve is under way: not settled, no residual of its own,
     # the iterations passed so far (on the solver's path, those of the point's segment).
@@ -390,7 +410,8 @@ def _between(sim, last, iterates, checker, checked, report, origin_h, frame_h, s
             passed = 0
         else:
             passed = int(round(fraction * steps))
-        stamp = clock.stamp_ns(t - origin_h, start_ns=start_ns, plant_hours_per_second=rate)
+        stamp = clock.stamp_ns(t - origin_h, start_ns=timeline.start_ns,
+                               plant_hours_per_second=timeline.plant_hours_per_second)
         marker = marker_of(stamp, x, (1.0 - fraction) * wilt_a + fraction * wilt)
         rep = dataclasses.replace(partial, hours=t, short_steps=passed)
         wall = time.perf_counter() - begin

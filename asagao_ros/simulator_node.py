@@ -34,7 +34,6 @@ names or namespaces): topics ``~/flower``, ``/diagnostics``; services ``~/reset`
 """
 import collections
 import copy
-import math
 import signal
 import sys
 import threading
@@ -55,9 +54,7 @@ from visualization_msgs.msg import Marker
 from asagao_ros import diagnostics, marker_encoding, shutdown, topics
 from asagao_ros.core import Simulation
 from asagao_ros.core import parameters as table
-from asagao_ros.core.scene.model import check_gammas
 from asagao_ros.core.player import Player
-from asagao_ros.core.simulation import validate_config
 
 # QoS of ~/flower (a viewer that joins late still gets the current mesh); kept under this
 # name for the tests and benches that subscribe as a viewer would.
@@ -71,10 +68,6 @@ _STEPPER_JOIN_S = 10.0
 # Longest wait of ~/reset (a rebuild) and ~/step for the stepper to take them up [s].
 _SERVICE_WAIT_S = 60.0
 
-# Core config fields that the core reads on every call and the node may change live.
-_LIVE_CONFIG = tuple(spec.name for spec in table.PARAMETERS
-                     if spec.config and spec.apply == table.LIVE
-                     and spec.name not in ('gamma_inner', 'gamma_outer'))
 # Parameters that change what the published Marker looks like without a step.
 _MARKER_PARAMS = ('frame_id', 'marker_ns', 'marker_id', 'position_m')
 
@@ -116,7 +109,6 @@ class AsagaoSimulator(Node):
         # Raises ValueError with the core's reason (e.g. an unstable tau_s).
         self._sim = Simulation(cfg)
         self._built = cfg
-        self._stable_gammas = [(cfg.gamma_inner, cfg.gamma_outer)]
         # The stepper's own copy of the values: a change reaches it with its operation.
         self._live = dict(self._values)
         # Operations for the stepper (callables, run in order on its thread), and whether
@@ -281,7 +273,11 @@ class AsagaoSimulator(Node):
         return converted
 
     def _validate_parameters(self, parameter_list):
-        """Validate only (nothing changes here); the reason names the allowed range."""
+        """Check only (nothing changes here); a refusal names the reason and the values
+        that stay. The node's own parameters by their table row; a change of the
+        configuration by the core's one check of the candidate configuration on the
+        running scene (:meth:`Simulation.check`: ranges, rules between fields, the short
+        step's bound where the paper's dynamics run), once per set."""
         candidate = dict(self._values)
         changed = []
         for param in parameter_list:
@@ -289,7 +285,7 @@ class AsagaoSimulator(Node):
             if spec is None:
                 continue
             value = _plain(param.value)
-            reason = table.check_value(spec, value)
+            reason = None if spec.config else table.check_value(spec, value)
             if reason:
                 return _refuse(f'{reason}; {param.name} stays {_text(self._values[param.name])}')
             candidate[param.name] = value
@@ -297,42 +293,11 @@ class AsagaoSimulator(Node):
         if not any(table.PARAMETERS_BY_NAME[n].config for n in changed):
             return SetParametersResult(successful=True)
         try:
-            # The core's own domain checks (cross-field ones such as contact_offset_m <
-            # contact_margin_m), on a candidate config; nothing is applied.
-            validate_config(table.config_from_values(candidate))
-            if {'gamma_inner', 'gamma_outer'} & set(changed):
-                self._probe_gammas(candidate['gamma_inner'], candidate['gamma_outer'])
-            if 'tau_s' in changed:
-                self._check_tau_bound(candidate['tau_s'])
+            self._sim.check(table.config_from_values(candidate))
         except ValueError as err:
             names = ', '.join(f'{n} stays {_text(self._values[n])}' for n in changed)
             return _refuse(f'{err}; {names}')
         return SetParametersResult(successful=True)
-
-    def _probe_gammas(self, gamma_inner, gamma_outer):
-        # The core bounds tau by the stiffness at the limit contraction, whose tension
-        # only grows with either gamma; so gammas no larger than a pair the core already
-        # accepted (at construction or in an earlier probe) are stable, and the costly
-        # check (~25 ms for the flower) is skipped.
-        if any(gamma_inner <= gi and gamma_outer <= go for gi, go in self._stable_gammas):
-            return
-        # Otherwise the core validates the pair on the flower's Model alone, without
-        # touching its State. Raises ValueError with the core's reason.
-        check_gammas(self._sim.model, self._sim.config.replace(
-            gamma_inner=float(gamma_inner), gamma_outer=float(gamma_outer)))
-        self._stable_gammas.append((gamma_inner, gamma_outer))
-
-    def _check_tau_bound(self, tau_s):
-        # The core computed the bound for the built scene; changes to alpha or the
-        # structure move it, and the core checks those again when ~/reset rebuilds.
-        bounds = [getattr(self._sim, name, math.inf)
-                  for name in ('tau_max_s', 'pillar_bloom_tau_max')]
-        bound = min(bounds)
-        if tau_s > bound:
-            raise ValueError(
-                f'tau_s = {tau_s:.4g} s is unstable for this scene: the largest stable '
-                f'short step is {bound:.4g} s (the core\'s bound; range up to '
-                f'{table.TAU_LIMIT_S:g} s)')
 
     def _apply_parameters(self, parameter_list):
         """Accepted values: the reply goes out at once, the stepper applies them at its
@@ -350,16 +315,15 @@ class AsagaoSimulator(Node):
             self._request(lambda: self._apply_live(changes))
 
     def _apply_live(self, changes):
-        """On the stepper: gammas continuously, the rest from the next slice."""
-        gammas = {}
+        """On the stepper, checked already: the configuration's live fields through the
+        core's one apply (the gammas continuously, the rest from the next slice), the
+        player's and the Marker's here; reset-applied ones wait for ~/reset."""
+        live_config = {}
         for name, value in changes.items():
             spec = table.PARAMETERS_BY_NAME[name]
             self._live[name] = value
-            if name in ('gamma_inner', 'gamma_outer'):
-                if value != getattr(self._sim.config, name):
-                    gammas[name] = value
-            elif name in _LIVE_CONFIG:
-                self._sim.config = self._sim.config.replace(**{name: value})
+            if spec.config and spec.apply == table.LIVE:
+                live_config[name] = value
             elif name == 'max_short_steps_per_frame':
                 self._player.steps_per_frame = int(value)
             elif name == 'end_time_h':
@@ -368,11 +332,8 @@ class AsagaoSimulator(Node):
                 self._dirty = True
             elif spec.apply == table.RESET:
                 self.get_logger().info(f'{name} = {_text(value)} takes effect on ~/reset')
-        if gammas:
-            try:
-                self._sim.set_gammas(**gammas)
-            except ValueError as err:   # validated in on-set, so not expected
-                self.get_logger().error(f'could not apply {gammas}: {err}')
+        if live_config:
+            self._sim.apply(**live_config)
 
     def _pending_reset(self, values=None):
         """Reset-applied parameters whose value (``values``, default the stepper's)
@@ -413,7 +374,6 @@ class AsagaoSimulator(Node):
             sim = Simulation(cfg)
         except (ValueError, FloatingPointError) as err:
             return err
-        self._stable_gammas = [(cfg.gamma_inner, cfg.gamma_outer)]
         self._sim, self._built = sim, cfg
         self._restart()
         return None

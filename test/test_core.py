@@ -1,4 +1,5 @@
 """The ROS-free core against physics and against the paper (no rclpy here)."""
+import dataclasses
 import math
 
 import numpy as np
@@ -8,7 +9,7 @@ from asagao_ros.core import SimConfig, Simulation
 from asagao_ros.core.scene import topology as topo
 from asagao_ros.core.dynamics.integrator import integrate, integrator_coefficients
 from asagao_ros.core.scene.springs import spring_forces
-from asagao_ros.core.scene.model import build_model, check_gammas, tau_bound_s
+from asagao_ros.core.scene.model import build_model, check_run, tau_bound_s
 from asagao_ros.core.simulation import step
 from asagao_ros.core.scene.state import initial_state
 from asagao_ros.core.scene.wilt import WiltSchedule, paper_contraction
@@ -166,6 +167,47 @@ def test_gamma_set_that_breaks_the_bound_is_refused_and_changes_nothing():
     sim.check_gammas(gamma_inner=0.0, gamma_outer=0.0)   # the configured pair passes
 
 
+def test_the_fade_bound_refuses_only_the_paper_dynamics():
+    """Newton has no short step: a scene whose tau_s is above the fade's bound (but within
+    the bloom's, which short steps build whatever the solver) runs with newton, while the
+    paper's dynamics are refused naming the bound, at start and in a live switch."""
+    relaxed = SimConfig(scene='pillar', gamma_inner=0.0, gamma_outer=0.0)
+    softest = Simulation(relaxed)
+    fade_bound = softest.tau_bound_s(gamma_inner=0.95, gamma_outer=0.95)
+    assert fade_bound < softest.pillar_bloom_tau_max
+    tau = 0.5 * (fade_bound + softest.pillar_bloom_tau_max)
+    cfg = relaxed.replace(tau_s=tau, gamma_inner=0.95, gamma_outer=0.95)
+    sim = Simulation(cfg)                      # newton: taken
+    sim.check(solver='newton')
+    with pytest.raises(ValueError, match="unstable for the paper's short steps"):
+        Simulation(cfg.replace(solver='dynamics'))
+    with pytest.raises(ValueError, match='largest stable short step'):
+        sim.check(solver='dynamics')
+    with pytest.raises(ValueError, match='bloom of a pillar'):
+        Simulation(cfg.replace(tau_s=1.01 * softest.pillar_bloom_tau_max))
+
+
+def test_a_live_change_is_one_check_and_one_apply():
+    sim = Simulation(SimConfig(solver='dynamics', scene='pillar', max_short_steps=2000))
+    cfg = sim.check(gamma_inner=0.3, residual_tolerance_n=1e-6)
+    assert cfg.control.gamma_inner == 0.3 and cfg.newton.residual_tolerance_n == 1e-6
+    assert sim.config.gamma_inner == 0.7           # check changes nothing
+    sim.apply(gamma_inner=0.3, residual_tolerance_n=1e-6)
+    assert sim.config == cfg and sim.schedule.inner.gamma == 0.3
+    with pytest.raises(ValueError, match='tau_s cannot change while running'):
+        sim.apply(tau_s=3e-4)
+    with pytest.raises(ValueError, match=r'gamma_inner must be in \[0, 0.95\]'):
+        sim.check(gamma_inner=1.2)
+
+
+def test_the_config_parts_hold_every_field_once():
+    cfg = SimConfig()
+    parts = [cfg.scene_config, cfg.control, cfg.newton, cfg.dynamics, cfg.player]
+    names = [f.name for part in parts for f in dataclasses.fields(part)]
+    assert sorted(names) == sorted(f.name for f in dataclasses.fields(SimConfig))
+    assert cfg.replace(barrier_stiffness=5.0).newton.barrier_stiffness == 5.0
+
+
 def test_gamma_zero_changes_nothing():
     sim = Simulation(SimConfig(solver='dynamics', scene='pillar', gamma_inner=0.0, gamma_outer=0.0))
     start = sim.positions.copy()
@@ -242,9 +284,9 @@ def test_a_fade_steps_its_state_and_never_writes_to_its_model():
     for _ in range(3):
         sim.long_step()
     assert np.array_equal(sim.positions, state.positions)
-    # A gamma check needs the Model only, and names what is wrong.
+    # A check needs the Model only, and names what is wrong.
     with pytest.raises(ValueError, match='gamma_inner must be in'):
-        check_gammas(model, cfg.replace(gamma_inner=1.2))
+        check_run(model, cfg.replace(gamma_inner=1.2))
     assert tau_bound_s(model, cfg.replace(gamma_inner=0.0)) >= tau_bound_s(model, cfg)
     # A State may change what runs (gammas, solver), never what the Model was built from.
     assert initial_state(model, cfg.replace(gamma_inner=0.3, solver='dynamics')).config \

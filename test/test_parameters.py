@@ -7,7 +7,6 @@ import pytest
 
 from asagao_ros.core import SimConfig
 from asagao_ros.core import parameters as table
-from asagao_ros.core.simulation import validate_config
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MSG_DOCS = os.path.join(REPO, 'msg_docs', 'asagao_sim.md')
@@ -31,7 +30,7 @@ def test_defaults_come_from_simconfig_and_are_allowed():
             assert type(spec.default) is type(getattr(cfg, spec.name)), spec.name
         assert table.check_value(spec, spec.default) is None, spec.name
     assert table.config_from_values(table.defaults()) == cfg
-    validate_config(table.config_from_values(table.defaults()))
+    table.check_config(table.config_from_values(table.defaults()))
 
 
 def test_node_parameters_the_issue_names():

@@ -322,15 +322,66 @@ def test_parameter_validation_through_the_services(harness):
 def test_gamma_refused_with_the_cores_stability_reason(harness):
     # Close to the stability bound, a larger gamma_inner makes tau_s unstable: the core's
     # check refuses it (through on-set, without touching the running flower).
-    sim, client = harness(scene='pillar', tau_s=5.4e-4, start_paused=True)
+    sim, client = harness(scene='pillar', solver='dynamics', tau_s=5.4e-4, start_paused=True)
     result, = client.set(gamma_inner=0.9)
     assert not result.successful
-    assert 'unstable for the new gammas' in result.reason and 'stays 0.7' in result.reason
+    assert "unstable for the paper's short steps" in result.reason, result.reason
+    assert 'stays 0.7' in result.reason
     assert sim.simulation.config.gamma_inner == 0.7
     assert client.get('gamma_inner').double_value == 0.7
     result, = client.set(gamma_inner=0.5)
     assert result.successful, result.reason
     wait_applied(client, sim, gamma_inner=0.5)
+
+
+def test_a_gamma_set_is_checked_once_and_applied_once(harness, monkeypatch):
+    """One path for a live parameter: a gamma_inner set through the parameter service
+    validates the configuration once (on the executor, before the answer) and the
+    stepper applies it once, without checking it again."""
+    from asagao_ros.core import simulation
+    from asagao_ros.core.scene import model
+    sim, client = harness(**PILLAR_FAST)
+    checks, applies = [], []
+    check_config = model.check_config
+    monkeypatch.setattr(model, 'check_config',
+                        lambda cfg: (checks.append(cfg.gamma_inner), check_config(cfg))[1])
+    apply = simulation.Simulation.apply
+    monkeypatch.setattr(simulation.Simulation, 'apply',
+                        lambda self, **changes: (applies.append(changes),
+                                                 apply(self, **changes))[1])
+    result, = client.set(gamma_inner=0.6)
+    assert result.successful, result.reason
+    wait_applied(client, sim, gamma_inner=0.6)
+    assert checks == [0.6] and applies == [{'gamma_inner': 0.6}]
+    assert sim.simulation.schedule.inner.gamma == 0.6
+    # A refused set: checked once, never applied, the old value stays.
+    result, = client.set(gamma_inner=1.5)
+    assert not result.successful and 'stays 0.6' in result.reason, result.reason
+    assert checks == [0.6, 1.5] and applies == [{'gamma_inner': 0.6}]
+    assert client.get('gamma_inner').double_value == 0.6
+
+
+def test_newton_takes_gammas_whose_short_step_bound_fails_and_dynamics_refuses_them(harness):
+    """The short step's stability bound over the fade is the paper's dynamics' alone: a
+    newton node takes gamma_inner 0.9 at a tau_s the bound refuses for it, but switching
+    that node to the paper's dynamics is refused with the bound (the solver stays)."""
+    sim, client = harness(scene='pillar', tau_s=5.4e-4, start_paused=True)
+    assert sim.simulation.tau_bound_s(gamma_inner=0.9) < 5.4e-4
+    result, = client.set(gamma_inner=0.9)
+    assert result.successful, result.reason
+    wait_applied(client, sim, gamma_inner=0.9)
+    result, = client.set(solver='dynamics')
+    assert not result.successful
+    assert "unstable for the paper's short steps" in result.reason, result.reason
+    assert 'solver stays' in result.reason and "'newton'" in result.reason, result.reason
+    assert client.get('solver').string_value == 'newton'
+    assert sim.simulation.config.solver == 'newton'
+    # Back to a gamma the bound holds for, the switch is taken.
+    result, = client.set(gamma_inner=0.5)
+    assert result.successful, result.reason
+    result, = client.set(solver='dynamics')
+    assert result.successful, result.reason
+    wait_applied(client, sim, gamma_inner=0.5, solver='dynamics')
 
 
 def test_a_set_is_answered_during_a_long_step_and_applied_at_an_iteration_boundary(harness):

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 from .clock import DEFAULT_PLANT_HOURS_PER_SECOND
 from .scene.opening import START_STATES
-from .scene.config import COLLISION_SCOPES, SCENES, SOLVERS, SimConfig
+from .scene.config import COLLISION_SCOPES, PART_OF, SCENES, SOLVERS, SimConfig
 from .scene.variation import MAX_VARIATION
 
 DOUBLE, INTEGER, BOOL, STRING, DOUBLE_ARRAY = 'double', 'integer', 'bool', 'string', 'double[]'
@@ -56,6 +56,13 @@ class ParamSpec:
     range: tuple = None
     choices: tuple = ()
     config: bool = False
+
+    @property
+    def part(self):
+        """The configuration part of a SimConfig field (``'scene_config'``, ``'control'``,
+        ``'newton'``, ``'dynamics'``, ``'player'``; :data:`.scene.config.CONFIG_PARTS`), or
+        None for the node's own parameters."""
+        return PART_OF.get(self.name) if self.config else None
 
     @property
     def read_only(self):
@@ -315,6 +322,29 @@ def check_value(spec, value):
             unit = f' {spec.unit}' if spec.unit else ''
             return f'{spec.name} must be in {allowed}{unit}, got {_num(value)}'
     return None
+
+
+CONFIG_SPECS = tuple(spec for spec in PARAMETERS if spec.config)
+
+
+def check_config(cfg):
+    """The one check of a configuration's values: raise ValueError naming the first
+    field outside its row's range or choices (the table is the only home of a range),
+    or the first broken rule between two fields. What a value does to the paper's short
+    steps on a built scene is :func:`.scene.model.check_run`'s."""
+    for spec in CONFIG_SPECS:
+        reason = check_value(spec, getattr(cfg, spec.name))
+        if reason:
+            raise ValueError(reason)
+    if cfg.contact_offset_m >= cfg.contact_margin_m:
+        raise ValueError('contact_offset_m must be >= 0 and below contact_margin_m, got '
+                         f'{_num(cfg.contact_offset_m)} m for a margin of '
+                         f'{_num(cfg.contact_margin_m)} m')
+    if cfg.contact_thickness_m > 0.5 * cfg.contact_margin_m:
+        raise ValueError('contact_thickness_m must be in [0, contact_margin_m / 2] so that '
+                         'every contact is in the candidate lists, got '
+                         f'{_num(cfg.contact_thickness_m)} m for a margin of '
+                         f'{_num(cfg.contact_margin_m)} m')
 
 
 def config_from_values(values, base=None):

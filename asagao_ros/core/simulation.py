@@ -21,11 +21,11 @@ import numpy as np
 
 from . import audit
 from .newton import solver as newton
-from .scene.config import COLLISION_SCOPES, SOLVERS, SimConfig, validate_config
+from .parameters import PARAMETERS_BY_NAME, LIVE
+from .scene.config import COLLISION_SCOPES, Control, SimConfig
 from .dynamics.collision import build_candidate_pairs, contact_forces
 from .scene.springs import spring_energy, spring_forces
-from .scene.model import (build_model, check_gammas, newton_options, relax_short_steps,
-                          tau_bound_s)
+from .scene.model import build_model, check_run, newton_options, relax_short_steps, tau_bound_s
 from .scene.opening import opening_colour_level, opening_progress
 from .audit.penetration import count_embedded_nodes
 from .dynamics.relaxation import (STAT_BASE_CONTACTS, STAT_CONTACTS, STAT_CROSSINGS,
@@ -86,10 +86,8 @@ def step(model, state, hours=None, *, max_short_steps=None, on_iteration=None):
     opening = cfg.start == 'bud' and state.plant_time_h <= OPENING_EPS_H
     use_moves(state, model.opening if opening else model.fading)
     update_rest_lengths(model, state)
-    if cfg.solver == 'newton':
-        return newton_solve(model, state, max_iterations=max_short_steps,
-                            continuing=dt == 0.0, on_iteration=on_iteration)
-    return dynamics_relax(model, state, max_short_steps=max_short_steps)
+    return SOLVER_STEPS[cfg.solver](model, state, max_short_steps=max_short_steps,
+                                    continuing=dt == 0.0, on_iteration=on_iteration)
 
 
 def newton_solve(model, state, *, max_iterations=None, residual_tolerance_n=None,
@@ -128,6 +126,23 @@ def newton_solve(model, state, *, max_iterations=None, residual_tolerance_n=None
         contacts=report.contacts, crossings=0, base_contacts=0,
         last_move_m=report.last_move_m, wall_s=report.wall_s,
         residual_n=report.residual_n, stalled=report.stalled, expansions=report.expansions)
+
+
+def _newton_step(model, state, *, max_short_steps, continuing, on_iteration):
+    return newton_solve(model, state, max_iterations=max_short_steps, continuing=continuing,
+                        on_iteration=on_iteration)
+
+
+def _dynamics_step(model, state, *, max_short_steps, continuing, on_iteration):
+    # The short steps run in one kernel call: no iteration boundary to call back at, and
+    # nothing carried that a continued long step would treat differently.
+    return dynamics_relax(model, state, max_short_steps=max_short_steps)
+
+
+#: How a long step reaches rest, by ``solver`` (its keys are the parameter's choices,
+#: :data:`.scene.config.SOLVERS`): ``f(model, state, *, max_short_steps, continuing,
+#: on_iteration)`` -> :class:`LongStepReport`.
+SOLVER_STEPS = {'newton': _newton_step, 'dynamics': _dynamics_step}
 
 
 def equilibrium_residual(model, state, *, contacts=True):
@@ -216,6 +231,8 @@ class Simulation:
     def __init__(self, config=None, *, model=None):
         if model is None:
             model = build_model(config or SimConfig())
+        elif config is not None:
+            check_run(model, config)    # e.g. the paper's short steps on a newton model
         self.model = model
         self.state = initial_state(model, config)
 
@@ -244,36 +261,59 @@ class Simulation:
         (1 until full bloom)."""
         return contraction(self.state)
 
-    def _with_gammas(self, gamma_inner, gamma_outer):
-        cfg = self.config
-        return cfg.replace(
-            gamma_inner=cfg.gamma_inner if gamma_inner is None else float(gamma_inner),
-            gamma_outer=cfg.gamma_outer if gamma_outer is None else float(gamma_outer))
+    @staticmethod
+    def _gammas(gamma_inner, gamma_outer):
+        return {name: float(value) for name, value in
+                (('gamma_inner', gamma_inner), ('gamma_outer', gamma_outer))
+                if value is not None}
 
     def tau_bound_s(self, *, gamma_inner=None, gamma_outer=None):
         """The largest stable short step [s] of the paper's integrator for the scene at
         these contraction limits (default: the configured ones); :func:`.model.tau_bound_s`.
         Changes nothing."""
-        return tau_bound_s(self.model, self._with_gammas(gamma_inner, gamma_outer))
+        return tau_bound_s(self.model,
+                           self.config.replace(**self._gammas(gamma_inner, gamma_outer)))
+
+    # ----- a live change: one check, one apply --------------------------------------
+    def check(self, config=None, **changes):
+        """The configuration with ``changes`` (on ``config``, default the one in force),
+        checked for this scene: ValueError with the reason (:func:`.model.check_run`: the
+        table's ranges, the rules between fields, the short step's bound where the paper's
+        dynamics run). Changes nothing of the state; returns the checked configuration."""
+        cfg = (self.config if config is None else config).replace(**changes)
+        check_run(self.model, cfg)
+        return cfg
+
+    def apply(self, **changes):
+        """Run on with ``changes`` of live fields (checked beforehand, :meth:`check`): a
+        contraction limit continuously (the rest lengths go on without a jump), a solver's
+        or the player's option from the next call that reads it. ValueError for a field
+        that is not live (those take a rebuild: a new Simulation)."""
+        fixed = [name for name in changes if PARAMETERS_BY_NAME[name].apply != LIVE]
+        if fixed:
+            raise ValueError(f'{", ".join(fixed)} cannot change while running; build a '
+                             'new Simulation')
+        old = self.config
+        self.state.config = old.replace(**changes)
+        gammas = {name: value for name, value in changes.items()
+                  if name in Control.__dataclass_fields__ and value != getattr(old, name)}
+        if gammas:
+            # Before full bloom the fade has not begun: its curve starts at 0 either way.
+            self.schedule.set_gammas(max(self.plant_time_h, 0.0), **gammas)
 
     def check_gammas(self, *, gamma_inner=None, gamma_outer=None):
-        """Raise ValueError with the reason unless these contraction limits are valid
-        and keep the configured tau stable (:func:`.model.check_gammas`). Changes nothing
-        of the state: what :meth:`set_gammas` would refuse, checked beforehand (the
-        parameter service validates a request with it)."""
-        check_gammas(self.model, self._with_gammas(gamma_inner, gamma_outer))
+        """Raise ValueError with the reason unless these contraction limits are valid and,
+        under the paper's dynamics, keep the configured tau stable (:meth:`check`).
+        Changes nothing."""
+        self.check(**self._gammas(gamma_inner, gamma_outer))
 
     def set_gammas(self, *, gamma_inner=None, gamma_outer=None):
-        """Change the contraction limits now; rest lengths continue without a jump.
-
-        Raises ValueError (and changes nothing) if the new limit would make tau unstable
-        (:meth:`check_gammas`).
-        """
-        self.check_gammas(gamma_inner=gamma_inner, gamma_outer=gamma_outer)
-        self.config = self._with_gammas(gamma_inner, gamma_outer)
-        # Before full bloom the fade has not begun: its curve starts at 0 either way.
-        self.schedule.set_gammas(max(self.plant_time_h, 0.0), gamma_inner=gamma_inner,
-                                 gamma_outer=gamma_outer)
+        """Change the contraction limits now (:meth:`check`, then :meth:`apply`); rest
+        lengths continue without a jump. Raises ValueError and changes nothing if the
+        check refuses them."""
+        gammas = self._gammas(gamma_inner, gamma_outer)
+        self.check(**gammas)
+        self.apply(**gammas)
 
     # ----- stepping ---------------------------------------------------------------
     def update_rest_lengths(self):

@@ -7,8 +7,8 @@ springs, the flower assembled from five of them and settled under gravity), the 
 opens from (:mod:`.opening`), and what each phase solves (:class:`Moves`). What changes is
 in a :class:`~.state.State`; several States may share one Model (a garden's flowers).
 
-Pure functions of (model, config) answer what new gammas would do to the paper's
-integrator (:func:`tau_bound_s`, :func:`check_gammas`) without touching a State.
+Pure functions of (model, config) answer what a configuration would do to the paper's
+integrator (:func:`tau_bound_s`, :func:`check_run`) without touching a State.
 No ROS here.
 """
 import hashlib
@@ -26,7 +26,8 @@ from . import topology as topo
 from .bloom import (assemble_flower, bloom_rest_factors, place_radially,
                     upright_pillar_positions)
 from ..dynamics.collision import interior_cross_sections
-from .config import spring_constants, validate_config
+from .config import spring_constants
+from ..parameters import check_config
 from ..dynamics.integrator import integrator_coefficients
 from ..dynamics.relaxation import SCOPE_NONE, relax
 from ..dynamics.stability import largest_stiffness_eigenvalue, stable_tau
@@ -98,10 +99,10 @@ class Model:
     fading: Moves
     tau_max_s: float
     pillar_bloom_tau_max: float
-    # Memo of the contraction limits (gamma_i, gamma_o, w) whose tau bound held: the bound
-    # depends on the model and the limit only, so a slider going back and forth costs one
-    # power iteration per value.
-    checked_limits: set = field(default_factory=set, repr=False)
+    # The one cache of the tau verdict: the fade's bound [s] per contraction limit
+    # (gamma_i, gamma_o, w). It depends on the model and the limit only, so a slider going
+    # back and forth costs one power iteration per value (~25 ms for the flower).
+    tau_bounds: dict = field(default_factory=dict, repr=False)
     _bud_rest: dict = field(default_factory=dict, repr=False)
 
     @cached_property
@@ -151,9 +152,10 @@ def newton_options(cfg):
 
 
 def build_model(cfg):
-    """The :class:`Model` of configuration ``cfg`` (validated first: ValueError names the
-    first bad parameter, or says which tau is unstable for the bloom or the fade)."""
-    validate_config(cfg)
+    """The :class:`Model` of configuration ``cfg`` (checked first: ValueError names the
+    first bad parameter, or says which tau is unstable for the bloom or, where the paper's
+    short steps run the fade, for the fade: :func:`check_run`)."""
+    check_config(cfg)
     if cfg.scene == 'pillar':
         t = topo.pillar_topology(cfg.sections)
     else:
@@ -187,8 +189,10 @@ def build_model(cfg):
     fading = Moves(fixed, np.flatnonzero(~fixed).astype(np.int32), active, rest_problem)
     model = Model(**vars(parts), **bloom, fading=fading,
                   cell_tet_signs=audit.cell_tet_signs(bloom['bloom_positions'], t.cells))
-    # _build_bloom checked the configured limit already (tau_max_s).
-    model.checked_limits.add((cfg.gamma_inner, cfg.gamma_outer, cfg.between_weight))
+    # _build_bloom computed the configured limit's bound (tau_max_s, at the assembled
+    # flower before it settles): the verdict for that limit, checked against it.
+    model.tau_bounds[_limit(cfg)] = model.tau_max_s
+    _check_short_step(model, cfg)
     return model
 
 
@@ -230,8 +234,8 @@ def _build_bloom(parts, cfg):
     # perturbed flower starts at rest; for variation 0 every factor is exactly 1.0.
     rest = rest * rest_length_factors(t.spring_count, cfg.variation, cfg.seed)
     fixed = t.node_section <= D // 2 if cfg.fix_lower_half else t.node_section == 0
-    tau_max_s = check_tau(parts, x, rest * limit_factors(t, cfg), ~fixed, cfg.tau_s,
-                          'this scene over the whole fade')
+    # The fade's bound; only the paper's short steps need it (build_model checks it then).
+    tau_max_s = _tau_bound(parts, x, rest * limit_factors(t, cfg), ~fixed)[0]
     # The assembled flower settles under gravity with the bloom rest lengths: that resting
     # state is the bloom, t = 0 of the fade.
     v = np.zeros_like(x)
@@ -340,37 +344,49 @@ def _tau_bound(model, x, rest, free_mask):
     return stable_tau(lam, float(model.node_mass.min()), model.damping_c), lam
 
 
-def check_tau(model, x, rest, free_mask, tau_s, what):
-    """The largest stable short step [s] at ``x``, ``rest``; ValueError (saying ``what``
-    is unstable) if ``tau_s`` [s] is above it."""
-    tau_max, lam = _tau_bound(model, x, rest, free_mask)
-    if tau_s > tau_max:
-        raise ValueError(
-            f'tau_s = {tau_s:.4g} s is unstable for {what}: the largest '
-            f'stable short step is {tau_max:.4g} s (stiffness eigenvalue {lam:.4g} N/m, '
-            f'damping c = {model.damping_c:.4g} N s/m)')
-    return tau_max
+def _limit(cfg):
+    return (float(cfg.gamma_inner), float(cfg.gamma_outer), float(cfg.between_weight))
 
 
 def tau_bound_s(model, cfg):
-    """The largest stable short step [s] of the paper's integrator for ``model`` at the
-    contraction limits of ``cfg``, at the bloom and the limit contraction (where the
-    springs are stiffest)."""
-    rest = model.spring_bloom_rest * limit_factors(model.topology, cfg)
-    return _tau_bound(model, model.bloom_positions, rest, ~model.fading.fixed_mask)[0]
-
-
-def check_gammas(model, cfg):
-    """Raise ValueError with the reason unless ``cfg`` is valid and its contraction limits
-    keep its tau stable for ``model`` (:func:`tau_bound_s`). A limit found stable once is
-    not checked again (``model.checked_limits``)."""
-    validate_config(cfg)
-    limit = (cfg.gamma_inner, cfg.gamma_outer, cfg.between_weight)
-    if limit not in model.checked_limits:
+    """The largest stable short step [s] of the paper's integrator for ``model`` over a
+    fade to the contraction limits of ``cfg``: at the bloom and the limit contraction
+    (where the springs are stiffest). Computed once per limit (``model.tau_bounds``)."""
+    limit = _limit(cfg)
+    bound = model.tau_bounds.get(limit)
+    if bound is None:
         rest = model.spring_bloom_rest * limit_factors(model.topology, cfg)
-        check_tau(model, model.bloom_positions, rest, ~model.fading.fixed_mask, cfg.tau_s,
-                  'the new gammas')
-        model.checked_limits.add(limit)
+        bound = _tau_bound(model, model.bloom_positions, rest, ~model.fading.fixed_mask)[0]
+        model.tau_bounds[limit] = bound
+    return bound
+
+
+def check_run(model, cfg):
+    """Raise ValueError with the reason unless ``model`` may run under ``cfg``: its values
+    pass :func:`..parameters.check_config`, and the short step (the model's, which its
+    integrator coefficients hold, or ``cfg``'s, which a rebuild would take) is stable for
+    the bloom, built by short steps whatever the solver, and, only where the paper's short
+    steps run the fade (``solver == 'dynamics'``), for the fade to ``cfg``'s contraction
+    limits (:func:`tau_bound_s`). Newton has no short step: it is never refused for the
+    fade's bound. Changes nothing but the bound's cache."""
+    check_config(cfg)
+    _check_short_step(model, cfg)
+
+
+def _check_short_step(model, cfg):
+    tau = max(cfg.tau_s, model.config.tau_s)
+    if tau > model.pillar_bloom_tau_max:
+        raise ValueError(f'tau_s = {tau:.4g} s is unstable for the bloom of a pillar: the '
+                         f'largest stable short step is {model.pillar_bloom_tau_max:.4g} s')
+    if cfg.solver == 'dynamics':
+        bound = tau_bound_s(model, cfg)
+        if tau > bound:
+            raise ValueError(
+                f"tau_s = {tau:.4g} s is unstable for the paper's short steps (solver "
+                f'dynamics) fading to gamma_inner = {cfg.gamma_inner:.6g}, gamma_outer = '
+                f'{cfg.gamma_outer:.6g}: the largest stable short step is {bound:.4g} s '
+                f'(damping c = {model.damping_c:.4g} N s/m); the newton solver has no '
+                'short step and no such bound')
 
 
 # ----- the bent pillar's on-disk cache -----------------------------------------------------
