@@ -354,10 +354,11 @@ def test_a_gamma_set_is_checked_once_and_applied_once(harness, monkeypatch):
     wait_applied(client, sim, gamma_inner=0.6)
     assert checks == [0.6] and applies == [{'gamma_inner': 0.6}]
     assert sim.simulation.schedule.inner.gamma == 0.6
-    # A refused set: checked once, never applied, the old value stays.
+    # Out of its range: refused by the descriptor (the table's range, declared) before any
+    # check of the configuration, never applied; the old value stays.
     result, = client.set(gamma_inner=1.5)
-    assert not result.successful and 'stays 0.6' in result.reason, result.reason
-    assert checks == [0.6, 1.5] and applies == [{'gamma_inner': 0.6}]
+    assert not result.successful and '0.95' in result.reason, result.reason
+    assert checks == [0.6] and applies == [{'gamma_inner': 0.6}]
     assert client.get('gamma_inner').double_value == 0.6
 
 

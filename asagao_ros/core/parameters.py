@@ -122,6 +122,7 @@ def _cfg(name, unit, doc, apply, range=None, choices=()):
 
 _MM = (0.0005, 0.05, 0.0)   # widths and thicknesses [m]
 _K = (0.01, 10000.0, 0.0)   # spring constants [N/m]
+_GAMMA = (0.0, 0.95, 0.0)   # contraction limits: rest lengths stay at least 5 % long
 
 PARAMETERS = (
     # --- scene and resolution (startup) -----------------------------------------------
@@ -169,10 +170,10 @@ PARAMETERS = (
     # --- wilting (live gammas, reset schedule) ---------------------------------------
     _cfg('gamma_inner', '',
          'Limit contraction gamma_i of the inner layer: rest lengths tend to 1 - gamma_i',
-         LIVE, (0.0, 0.95, 0.0)),
+         LIVE, _GAMMA),
     _cfg('gamma_outer', '',
          'Limit contraction gamma_o of the outer layer (gamma_i > gamma_o rolls the rim '
-         'inward)', LIVE, (0.0, 0.95, 0.0)),
+         'inward)', LIVE, _GAMMA),
     _cfg('fade_duration_h', 'h', 'Plant time that normalises t in f(t) = gamma e^(a t) + '
          '1 - gamma', RESET, (0.01, 1000.0, 0.0)),
     _cfg('decay_rate_a', '', 'Decay rate a of the contraction f(t)', RESET,
