@@ -124,3 +124,31 @@ def test_descriptors_carry_ranges_and_read_only():
     assert sections.read_only and sections.integer_range[0].step == 1
     tau = parameter_descriptor(table.PARAMETERS_BY_NAME['tau_s'])
     assert 'Unit: s.' in tau.description and 'on ~/reset' in tau.description
+
+
+def test_each_config_part_takes_effect_as_its_rows_say():
+    """What is fixed at start (the scene) is never changed live; what a user steers (the
+    gammas) always is; every field is in exactly one part."""
+    from asagao_ros.core.scene.config import CONFIG_PARTS, PART_OF
+    assert set(PART_OF) == set(table.CONFIG_FIELDS)
+    assert sum(len(dataclasses.fields(cls)) for cls in CONFIG_PARTS.values()) == len(PART_OF)
+    for spec in table.CONFIG_SPECS:
+        if spec.part == 'scene_config':
+            assert spec.apply in (table.STARTUP, table.RESET), spec.name
+        if spec.part == 'control':
+            assert spec.apply == table.LIVE, spec.name
+
+
+def test_the_solver_table_has_every_choice_of_the_solver_row():
+    from asagao_ros.core.simulation import SOLVER_STEPS
+    assert set(SOLVER_STEPS) == set(table.PARAMETERS_BY_NAME['solver'].choices)
+
+
+def test_check_config_names_the_range_from_the_table():
+    cfg = table.config_from_values(table.defaults())
+    with pytest.raises(ValueError, match=r'gamma_outer must be in \[0, 0\.95\], got 1'):
+        table.check_config(cfg.replace(gamma_outer=1.0))
+    with pytest.raises(ValueError, match='solver must be one of dynamics, newton'):
+        table.check_config(cfg.replace(solver='lbfgs'))
+    with pytest.raises(ValueError, match='contact_offset_m must be >= 0 and below'):
+        table.check_config(cfg.replace(contact_offset_m=0.002))

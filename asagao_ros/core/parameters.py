@@ -35,8 +35,9 @@ DOUBLE, INTEGER, BOOL, STRING, DOUBLE_ARRAY = 'double', 'integer', 'bool', 'stri
 STARTUP, RESET, LIVE = 'startup', 'reset', 'live'
 
 # Largest short step a user may ask for [s]: the paper's tau = 1 ms. With the paper's
-# constants in SI units that is above the scene's stability bound (about 0.54 ms for the
-# default flower); the core computes the bound and refuses a larger tau with its reason.
+# constants in SI units that is above the fade's stability bound (about 0.54 ms for the
+# default flower); the core computes the bound and, where the paper's short steps run the
+# fade (solver dynamics), refuses a larger tau with its reason (.scene.model.check_run).
 TAU_LIMIT_S = 1e-3
 
 _CFG = SimConfig()
@@ -195,8 +196,10 @@ PARAMETERS = (
     _cfg('alpha', '', 'Viscosity factor: node damping c = alpha sqrt(k_max m)', RESET,
          (0.1, 1000.0, 0.0)),
     _cfg('tau_s', 's', 'Short step tau of node motion; up to the paper\'s 1 ms, but the '
-         'core refuses a tau above the scene\'s stability bound (about 0.54 ms for the '
-         'default flower) with its reason', RESET, (1e-6, TAU_LIMIT_S, 0.0)),
+         'core refuses a tau above the bloom\'s stability bound (the bloom is built by '
+         'short steps) and, with solver dynamics, above the fade\'s (about 0.54 ms for '
+         'the default flower; newton takes no short steps in the fade) with its reason',
+         RESET, (1e-6, TAU_LIMIT_S, 0.0)),
     _cfg('delta_x_m', 'm', 'Stability threshold: a long step is done when every node moved '
          'less than this in one short step', LIVE, (1e-9, 1e-3, 0.0)),
     _cfg('long_step_h', 'h', 'Plant time of one long step, as advanced by ~/step', LIVE,

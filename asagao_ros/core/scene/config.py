@@ -29,6 +29,9 @@ SCENES = ('pillar', 'flower')
 # node-face collision until the delta_x rule (``dynamics``, params/paper.yaml and the
 # fast / live presets: faster, but the curled petal passes through itself).
 SOLVERS = ('dynamics', 'newton')
+# The solvers that fade by the paper's short steps: only their tau has the fade's
+# stability bound (:func:`.model.check_run`).
+SHORT_STEP_SOLVERS = ('dynamics',)
 COLLISION_SCOPES = {'none': SCOPE_NONE, 'tips_first': SCOPE_TIPS_FIRST, 'all': SCOPE_ALL}
 
 

@@ -26,7 +26,7 @@ from . import topology as topo
 from .bloom import (assemble_flower, bloom_rest_factors, place_radially,
                     upright_pillar_positions)
 from ..dynamics.collision import interior_cross_sections
-from .config import spring_constants
+from .config import SHORT_STEP_SOLVERS, spring_constants
 from ..parameters import check_config
 from ..dynamics.integrator import integrator_coefficients
 from ..dynamics.relaxation import SCOPE_NONE, relax
@@ -366,7 +366,7 @@ def check_run(model, cfg):
     pass :func:`..parameters.check_config`, and the short step (the model's, which its
     integrator coefficients hold, or ``cfg``'s, which a rebuild would take) is stable for
     the bloom, built by short steps whatever the solver, and, only where the paper's short
-    steps run the fade (``solver == 'dynamics'``), for the fade to ``cfg``'s contraction
+    steps run the fade (``solver`` in :data:`.config.SHORT_STEP_SOLVERS`), for the fade to ``cfg``'s contraction
     limits (:func:`tau_bound_s`). Newton has no short step: it is never refused for the
     fade's bound. Changes nothing but the bound's cache."""
     check_config(cfg)
@@ -378,7 +378,7 @@ def _check_short_step(model, cfg):
     if tau > model.pillar_bloom_tau_max:
         raise ValueError(f'tau_s = {tau:.4g} s is unstable for the bloom of a pillar: the '
                          f'largest stable short step is {model.pillar_bloom_tau_max:.4g} s')
-    if cfg.solver == 'dynamics':
+    if cfg.solver in SHORT_STEP_SOLVERS:
         bound = tau_bound_s(model, cfg)
         if tau > bound:
             raise ValueError(
