@@ -62,7 +62,7 @@ def test_opening_progress_is_a_smoothstep_from_the_bud_to_full_bloom():
 
 
 def test_start_is_validated_with_its_choices():
-    with pytest.raises(ValueError, match="start must be one of .*'bud'"):
+    with pytest.raises(ValueError, match='start must be one of bloom, bud'):
         Simulation(SimConfig(scene='pillar', start='seed'))
     with pytest.raises(ValueError, match='bloom_duration_h'):
         Simulation(SimConfig(scene='pillar', start='bud', bloom_duration_h=-1.0))

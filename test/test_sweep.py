@@ -204,7 +204,7 @@ def test_a_worker_with_other_sources_refuses_the_task():
 
 def test_a_refused_configuration_is_a_result_with_its_reason():
     task = _tasks()[0]
-    bad = sweep.FadeTask(task.config.replace(tau_s=5e-3), task.hours)
+    bad = sweep.FadeTask(task.config.replace(tau_s=9e-4), task.hours)   # above the bloom's bound
     result = sweep.run_task(bad)
     assert 'unstable' in result['error'].item()
 

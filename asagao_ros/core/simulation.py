@@ -21,8 +21,8 @@ import numpy as np
 
 from . import audit
 from .newton import solver as newton
-from .parameters import PARAMETERS_BY_NAME, LIVE
-from .scene.config import COLLISION_SCOPES, Control, SimConfig
+from .parameters import LIVE, PARAMETERS_BY_NAME
+from .scene.config import COLLISION_SCOPES, PART_OF, SOLVERS, SimConfig  # noqa: F401 (warmup)
 from .dynamics.collision import build_candidate_pairs, contact_forces
 from .scene.springs import spring_energy, spring_forces
 from .scene.model import build_model, check_run, newton_options, relax_short_steps, tau_bound_s
@@ -289,14 +289,19 @@ class Simulation:
         contraction limit continuously (the rest lengths go on without a jump), a solver's
         or the player's option from the next call that reads it. ValueError for a field
         that is not live (those take a rebuild: a new Simulation)."""
+        unknown = [name for name in changes if name not in PART_OF]
+        if unknown:
+            raise ValueError(f'no configuration field {", ".join(unknown)}')
         fixed = [name for name in changes if PARAMETERS_BY_NAME[name].apply != LIVE]
         if fixed:
             raise ValueError(f'{", ".join(fixed)} cannot change while running; build a '
                              'new Simulation')
         old = self.config
         self.state.config = old.replace(**changes)
+        # The control part lives on in the wilt schedule too; the options are read from
+        # the configuration by the next call.
         gammas = {name: value for name, value in changes.items()
-                  if name in Control.__dataclass_fields__ and value != getattr(old, name)}
+                  if PART_OF[name] == 'control' and value != getattr(old, name)}
         if gammas:
             # Before full bloom the fade has not begun: its curve starts at 0 either way.
             self.schedule.set_gammas(max(self.plant_time_h, 0.0), **gammas)

@@ -366,9 +366,10 @@ def check_run(model, cfg):
     pass :func:`..parameters.check_config`, and the short step (the model's, which its
     integrator coefficients hold, or ``cfg``'s, which a rebuild would take) is stable for
     the bloom, built by short steps whatever the solver, and, only where the paper's short
-    steps run the fade (``solver`` in :data:`.config.SHORT_STEP_SOLVERS`), for the fade to ``cfg``'s contraction
-    limits (:func:`tau_bound_s`). Newton has no short step: it is never refused for the
-    fade's bound. Changes nothing but the bound's cache."""
+    steps run the fade (``solver`` in :data:`.config.SHORT_STEP_SOLVERS`), for the fade to
+    ``cfg``'s contraction limits (:func:`tau_bound_s`). Newton has no short step in the
+    fade: it is never refused for the fade's bound. Changes nothing but the bound's
+    cache."""
     check_config(cfg)
     _check_short_step(model, cfg)
 
