@@ -4,8 +4,9 @@ Every :class:`asagao_ros.core.SimConfig` field a user can set, plus the node's o
 is one :class:`ParamSpec` row: name, type, default, unit, range, when it takes effect, and
 what it means. From this table the node declares its ROS parameters (descriptors with
 ranges, read-only flags and a description naming the unit), validates values, builds the
-``SimConfig`` and ``msg_docs/asagao_sim.md`` lists the parameters; a test fails when the
-two disagree. The idea is PickNikRobotics generate_parameter_library's, without its
+``SimConfig``, the core checks a configuration (:func:`check_config`: the table is the
+only home of a range) and ``msg_docs/asagao_sim.md`` lists the parameters; a test fails
+when the two disagree. The idea is PickNikRobotics generate_parameter_library's, without its
 build-time code generation.
 
 Defaults of the SimConfig fields are read from ``SimConfig()`` so they never drift.
@@ -18,9 +19,10 @@ When a value takes effect (``apply``):
 * ``reset``: may be set while running, is validated at once, and is applied on the next
   ``~/reset`` (which rebuilds the scene). Numerics the running model has baked in: the
   short step, damping, gravity, the wilt schedule's shape and the collision set-up.
-* ``live``: applied while running. The gammas go through ``Simulation.set_gammas``, so the
-  contraction continues without a jump; publishing, time mapping and step budgets apply
-  from the next frame.
+* ``live``: applied while running, checked once (``Simulation.check``) and applied once
+  (``Simulation.apply``): the gammas go into the wilt schedule, so the contraction
+  continues without a jump; solver options, publishing, time mapping and step budgets
+  apply from the next frame.
 """
 import dataclasses
 import math
