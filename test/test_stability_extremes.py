@@ -291,10 +291,13 @@ def test_tau_at_the_bound_runs_and_just_above_is_refused_naming_it():
 
 def test_tau_at_the_bound_is_stable_over_a_long_run():
     """At the bound the step's amplification is 1: after many steps nothing has grown."""
-    cfg = SimConfig(solver='dynamics', scene='pillar', max_short_steps=100000, delta_x_m=1e-12)
+    # delta_x_m at the smallest its range allows: the long step never settles, so every
+    # one of the 100000 short steps runs.
+    low_dx, _ = _range('delta_x_m')
+    cfg = SimConfig(solver='dynamics', scene='pillar', max_short_steps=100000, delta_x_m=low_dx)
     bound = _bound(cfg)
     sim = Simulation(cfg.replace(tau_s=bound * (1 - 1e-6)))
-    sim.long_step()
+    assert sim.long_step().short_steps == 100000
     assert np.all(np.isfinite(sim.positions))
     assert np.max(np.abs(sim.velocities)) < 1.0  # m/s: no growing oscillation
 
