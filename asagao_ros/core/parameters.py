@@ -4,8 +4,9 @@ Every :class:`asagao_ros.core.SimConfig` field a user can set, plus the node's o
 is one :class:`ParamSpec` row: name, type, default, unit, range, when it takes effect, and
 what it means. From this table the node declares its ROS parameters (descriptors with
 ranges, read-only flags and a description naming the unit), validates values, builds the
-``SimConfig`` and ``msg_docs/asagao_sim.md`` lists the parameters; a test fails when the
-two disagree. The idea is PickNikRobotics generate_parameter_library's, without its
+``SimConfig``, the core checks a configuration (:func:`check_config`: the table is the
+only home of a range) and ``msg_docs/asagao_sim.md`` lists the parameters; a test fails
+when the two disagree. The idea is PickNikRobotics generate_parameter_library's, without its
 build-time code generation.
 
 Defaults of the SimConfig fields are read from ``SimConfig()`` so they never drift.
@@ -18,9 +19,10 @@ When a value takes effect (``apply``):
 * ``reset``: may be set while running, is validated at once, and is applied on the next
   ``~/reset`` (which rebuilds the scene). Numerics the running model has baked in: the
   short step, damping, gravity, the wilt schedule's shape and the collision set-up.
-* ``live``: applied while running. The gammas go through ``Simulation.set_gammas``, so the
-  contraction continues without a jump; publishing, time mapping and step budgets apply
-  from the next frame.
+* ``live``: applied while running, checked once (``Simulation.check``) and applied once
+  (``Simulation.apply``): the gammas go into the wilt schedule, so the contraction
+  continues without a jump; solver options, publishing, time mapping and step budgets
+  apply from the next frame.
 """
 import dataclasses
 import math
@@ -28,15 +30,16 @@ from dataclasses import dataclass
 
 from .clock import DEFAULT_PLANT_HOURS_PER_SECOND
 from .scene.opening import START_STATES
-from .scene.config import COLLISION_SCOPES, SCENES, SOLVERS, SimConfig
+from .scene.config import COLLISION_SCOPES, PART_OF, SCENES, SOLVERS, SimConfig
 from .scene.variation import MAX_VARIATION
 
 DOUBLE, INTEGER, BOOL, STRING, DOUBLE_ARRAY = 'double', 'integer', 'bool', 'string', 'double[]'
 STARTUP, RESET, LIVE = 'startup', 'reset', 'live'
 
 # Largest short step a user may ask for [s]: the paper's tau = 1 ms. With the paper's
-# constants in SI units that is above the scene's stability bound (about 0.54 ms for the
-# default flower); the core computes the bound and refuses a larger tau with its reason.
+# constants in SI units that is above the fade's stability bound (about 0.54 ms for the
+# default flower); the core computes the bound and, where the paper's short steps run the
+# fade (solver dynamics), refuses a larger tau with its reason (.scene.model.check_run).
 TAU_LIMIT_S = 1e-3
 
 _CFG = SimConfig()
@@ -56,6 +59,13 @@ class ParamSpec:
     range: tuple = None
     choices: tuple = ()
     config: bool = False
+
+    @property
+    def part(self):
+        """The configuration part of a SimConfig field (``'scene_config'``, ``'control'``,
+        ``'newton'``, ``'dynamics'``, ``'player'``; :data:`.scene.config.CONFIG_PARTS`), or
+        None for the node's own parameters."""
+        return PART_OF.get(self.name) if self.config else None
 
     @property
     def read_only(self):
@@ -115,6 +125,7 @@ def _cfg(name, unit, doc, apply, range=None, choices=()):
 
 _MM = (0.0005, 0.05, 0.0)   # widths and thicknesses [m]
 _K = (0.01, 10000.0, 0.0)   # spring constants [N/m]
+_GAMMA = (0.0, 0.95, 0.0)   # contraction limits: rest lengths stay at least 5 % long
 
 PARAMETERS = (
     # --- scene and resolution (startup) -----------------------------------------------
@@ -162,10 +173,10 @@ PARAMETERS = (
     # --- wilting (live gammas, reset schedule) ---------------------------------------
     _cfg('gamma_inner', '',
          'Limit contraction gamma_i of the inner layer: rest lengths tend to 1 - gamma_i',
-         LIVE, (0.0, 0.95, 0.0)),
+         LIVE, _GAMMA),
     _cfg('gamma_outer', '',
          'Limit contraction gamma_o of the outer layer (gamma_i > gamma_o rolls the rim '
-         'inward)', LIVE, (0.0, 0.95, 0.0)),
+         'inward)', LIVE, _GAMMA),
     _cfg('fade_duration_h', 'h', 'Plant time that normalises t in f(t) = gamma e^(a t) + '
          '1 - gamma', RESET, (0.01, 1000.0, 0.0)),
     _cfg('decay_rate_a', '', 'Decay rate a of the contraction f(t)', RESET,
@@ -187,8 +198,10 @@ PARAMETERS = (
     _cfg('alpha', '', 'Viscosity factor: node damping c = alpha sqrt(k_max m)', RESET,
          (0.1, 1000.0, 0.0)),
     _cfg('tau_s', 's', 'Short step tau of node motion; up to the paper\'s 1 ms, but the '
-         'core refuses a tau above the scene\'s stability bound (about 0.54 ms for the '
-         'default flower) with its reason', RESET, (1e-6, TAU_LIMIT_S, 0.0)),
+         'core refuses a tau above the bloom\'s stability bound (the bloom is built by '
+         'short steps) and, with solver dynamics, above the fade\'s (about 0.54 ms for '
+         'the default flower; newton takes no short steps in the fade) with its reason',
+         RESET, (1e-6, TAU_LIMIT_S, 0.0)),
     _cfg('delta_x_m', 'm', 'Stability threshold: a long step is done when every node moved '
          'less than this in one short step', LIVE, (1e-9, 1e-3, 0.0)),
     _cfg('long_step_h', 'h', 'Plant time of one long step, as advanced by ~/step', LIVE,
@@ -315,6 +328,29 @@ def check_value(spec, value):
             unit = f' {spec.unit}' if spec.unit else ''
             return f'{spec.name} must be in {allowed}{unit}, got {_num(value)}'
     return None
+
+
+CONFIG_SPECS = tuple(spec for spec in PARAMETERS if spec.config)
+
+
+def check_config(cfg):
+    """The one check of a configuration's values: raise ValueError naming the first
+    field outside its row's range or choices (the table is the only home of a range),
+    or the first broken rule between two fields. What a value does to the paper's short
+    steps on a built scene is :func:`.scene.model.check_run`'s."""
+    for spec in CONFIG_SPECS:
+        reason = check_value(spec, getattr(cfg, spec.name))
+        if reason:
+            raise ValueError(reason)
+    if cfg.contact_offset_m >= cfg.contact_margin_m:
+        raise ValueError('contact_offset_m must be >= 0 and below contact_margin_m, got '
+                         f'{_num(cfg.contact_offset_m)} m for a margin of '
+                         f'{_num(cfg.contact_margin_m)} m')
+    if cfg.contact_thickness_m > 0.5 * cfg.contact_margin_m:
+        raise ValueError('contact_thickness_m must be in [0, contact_margin_m / 2] so that '
+                         'every contact is in the candidate lists, got '
+                         f'{_num(cfg.contact_thickness_m)} m for a margin of '
+                         f'{_num(cfg.contact_margin_m)} m')
 
 
 def config_from_values(values, base=None):
