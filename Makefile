@@ -20,7 +20,7 @@ VENV_FLAGS :=
 endif
 STAMP := $(VENV)/.installed-$(shell cat $(REQS) setup.py setup.cfg | sha1sum | cut -c1-12)
 
-.PHONY: venv test test-fast run bench bench-peers tradeoff atlas convergence pictures fade-pictures day-pictures fig9 clean
+.PHONY: venv test test-fast run bench bench-peers performance tradeoff atlas convergence pictures fade-pictures day-pictures fig9 clean
 
 # A rerun reuses the virtualenv; it is rebuilt only when the pins or the package's set-up
 # (setup.py, setup.cfg: its console scripts) change.
@@ -87,6 +87,12 @@ bench: venv
 	$(PY) bench/steering.py
 	$(PY) bench/sweep_scaling.py
 	$(PY) bench/day.py
+
+# Today's figures (msg_docs/performance.md): a fade per preset, the first start after set-up,
+# a short step, steering, the Marker encoding, medians and side-by-side ratios, the CPU named
+# (about half an hour here; `python bench/performance.py --quick` in a minute or two).
+performance: venv
+	$(PY) bench/performance.py
 
 # The speed/accuracy table and plot of the README (msg_docs/tradeoff.md, img/tradeoff.png).
 tradeoff: venv

@@ -101,3 +101,32 @@ def test_fade_reports_each_pillars_curl_beside_the_audit_counts(ros_env):
     assert table.returncode == 0, table.stderr
     low, high = min(steps[1]['pillar_curls_deg']), max(steps[1]['pillar_curls_deg'])
     assert f'{low:.1f}..{high:.1f}' in table.stdout
+
+
+def test_performance_quick_writes_its_page_to_the_scratch_folder(monkeypatch, tmp_path,
+                                                                 ros_env):
+    """bench/performance.py --quick end to end (the cheap presets' fades, a short step,
+    steering, the Marker encoding; a minute or two): the page lands in the scratch folder,
+    names the CPU, has every section and no date, and --render-only writes it again from
+    the saved JSON; msg_docs is not touched."""
+    import re
+    common = _bench_module('_common')
+    performance = _bench_module('performance')
+    for key in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID'):
+        monkeypatch.setenv(key, ros_env[key])
+    monkeypatch.setattr(common, 'MSG_DOCS', str(tmp_path / 'msg_docs'))
+    monkeypatch.setattr(common, 'SCRATCH', str(tmp_path / 'scratch'))
+    assert performance.main(['--quick']) == 0
+    page = (tmp_path / 'scratch' / 'performance.md').read_text()
+    for heading in ('## A fade per preset', '## Start-up', "## One short step of the paper's",
+                    '## Steering', '## A Marker to the wire'):
+        assert heading in page
+    assert common.cpu_name() in page
+    for preset in performance.QUICK_PRESETS:
+        assert f'| `{preset}.yaml` |' in page
+    assert '| `pillar.yaml` | pillar | newton, 1e-7 N |' in page
+    assert not re.search(r'\b20\d\d-\d\d-\d\d\b', page)
+    assert not (tmp_path / 'msg_docs').exists()
+    (tmp_path / 'scratch' / 'performance.md').unlink()
+    assert performance.main(['--quick', '--render-only']) == 0
+    assert (tmp_path / 'scratch' / 'performance.md').read_text() == page

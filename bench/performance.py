@@ -1,0 +1,356 @@
+"""msg_docs/performance.md: today's figures, from the benches, in one run.
+
+    make performance                      # python bench/performance.py
+    python bench/performance.py --quick   # a minute or two: build/bench-quick/performance.md
+    python bench/performance.py --render-only [--quick]   # the page again from the saved JSON
+
+What it measures (each part the bench's own measurement, side by side in this run):
+
+* a fade per preset of ``params/`` (every ``/**`` file: ``flower.yaml``, ``accurate.yaml``,
+  ``day.yaml``, ``paper.yaml``, ``fast.yaml``, ``live.yaml``, ``pillar.yaml``), from its start
+  to the end of its fade, in this process, the presets interleaved round by round
+  (``--repeats``): the solver's seconds (the sum of the long steps' ``wall_s``), Newton
+  iterations or short steps, exact crossings and inverted cells at the end, and each preset's
+  time over the default flower's *of the same round* (the median of those ratios);
+* the first start after set-up (``bench/startup.py --json``: the node's first Marker after
+  the set-up's warm-up, beside a cold and a warm start);
+* one short step of the paper's dynamics and its parts (``bench/step_cost.py --json``);
+* steering latency while the flower steps (``bench/steering.py --json``);
+* a Marker to the wire (``bench/marker_wire.py --json``).
+
+``params/garden.yaml`` (several nodes) is not faded: each flower of a garden steps alone,
+so it costs its flowers' sum. Speed against accuracy is ``make tradeoff``
+(msg_docs/tradeoff.md); the history of these figures is msg_docs/journal.md.
+
+Every bench's JSON is kept in ``build/performance/`` (``build/bench-quick/performance/``
+with ``--quick``), and ``--render-only`` writes the page again from it. ``--quick`` fades
+only the cheap presets (pillar, fast, live), shortens the step, steering and Marker
+rounds and skips the start-up bench (its cold start compiles every kernel: minutes); it
+writes into ``build/bench-quick/`` unless ``--write`` (``bench/_common.py``). The page
+names the CPU and the load and states medians and ratios: the machine may be shared, so a
+single wall time says little. No dates or commit ids: the page is regenerated, not edited.
+"""
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+import _common
+
+BENCH = _common.BENCH
+FULL_PRESETS = ('flower', 'accurate', 'day', 'paper', 'fast', 'live', 'pillar')
+QUICK_PRESETS = ('pillar', 'fast', 'live')
+REFERENCE = {'full': 'flower', 'quick': 'pillar'}   # the ratios' denominator
+SUBPROCESS_TIMEOUT_S = 3600.0
+
+
+def raw_dir(quick):
+    """Where the benches' JSON of this run is kept."""
+    root = _common.SCRATCH if quick else os.path.join(_common.REPO, 'build')
+    return os.path.join(root, 'performance')
+
+
+# ----- the fades ------------------------------------------------------------------------------
+def fade_once(name):
+    """Fade ``params/<name>.yaml`` from its start to the end of its fade; a dict of the
+    solver's seconds and work and the audit at the end."""
+    from asagao_ros.core import Simulation
+    cfg = _common.scene_config(params_file=_common.params_path(name))
+    sim = Simulation(cfg)
+    solver_s, work, settled = 0.0, 0, True
+    begin = time.perf_counter()
+    while sim.plant_time_h < cfg.fade_duration_h - 1e-9:
+        report = sim.long_step()
+        solver_s += report.wall_s
+        work += report.short_steps
+        settled = settled and report.settled
+    wall_s = time.perf_counter() - begin
+    return {'solver_s': solver_s, 'wall_s': wall_s, 'work': work, 'settled': settled,
+            'crossings': int(sim.self_intersections()),
+            'inverted_cells': int(sim.inverted_cells())}
+
+
+def describe_preset(name):
+    """The preset's solver, scene and span, as the page names them."""
+    cfg = _common.scene_config(params_file=_common.params_path(name))
+    start_h = -float(cfg.bloom_duration_h) if getattr(cfg, 'start', 'bloom') == 'bud' else 0.0
+    return {'scene': cfg.scene, 'solver': cfg.solver, 'start_h': start_h,
+            'end_h': float(cfg.fade_duration_h),
+            'tolerance': (f'{_sci(cfg.residual_tolerance_n)} N' if cfg.solver == 'newton'
+                          else f'delta_x {_sci(cfg.delta_x_m)} m')}
+
+
+def _sci(value):
+    """1e-07 as 1e-7."""
+    mantissa, _, exponent = f'{value:g}'.partition('e')
+    return mantissa if not exponent else f'{mantissa}e{int(exponent)}'
+
+
+def fades(presets, repeats, log):
+    """Every preset faded ``repeats`` times, interleaved; {name: {...}}."""
+    from asagao_ros.core import Simulation
+    # Unmeasured: compile or load every kernel a preset calls (the cheap presets' whole
+    # fades reach the contact kernels, the others' first long step their own).
+    for name in presets:
+        if name in QUICK_PRESETS:
+            fade_once(name)
+        else:
+            Simulation(_common.scene_config(params_file=_common.params_path(name))).long_step()
+    runs = {name: [] for name in presets}
+    for r in range(repeats):
+        for name in presets:
+            runs[name].append(fade_once(name))
+            log(f'fades round {r + 1}/{repeats}: {name} {runs[name][-1]["solver_s"]:.2f} s')
+    return {name: {**describe_preset(name), 'runs': done} for name, done in runs.items()}
+
+
+# ----- the other benches, as subprocesses -----------------------------------------------------
+def _bench(script, args, log):
+    """Run ``bench/<script>`` with ``args`` (niced like its caller); its stdout."""
+    cmd = [sys.executable, os.path.join(BENCH, script), *args]
+    log('running ' + ' '.join([os.path.join('bench', script), *args]))
+    result = subprocess.run(cmd, cwd=_common.REPO, env=_common.child_env(),
+                            capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT_S)
+    if result.returncode != 0:
+        raise RuntimeError(f'{script} failed ({result.returncode}): {result.stderr[-2000:]}')
+    return result.stdout
+
+
+def _last_json(text):
+    """The JSON document a bench printed last (some print a summary before it)."""
+    start = text.rfind('\n{') + 1 if not text.startswith('{') else 0
+    return json.loads(text[start:])
+
+
+def step_cost(quick, log):
+    args = ['--repeats', '3', '--steps', '50'] if quick else ['--repeats', '15']
+    return _last_json(_bench('step_cost.py', [*args, '--json'], log))
+
+
+def marker_wire(quick, log):
+    args = ['--repeats', '5'] if quick else ['--repeats', '31']
+    return _last_json(_bench('marker_wire.py', [*args, '--json'], log))
+
+
+def steering(quick, log):
+    args = ['--sets', '6'] if quick else ['--sets', '90']
+    return _last_json(_bench('steering.py', [*args, '--json'], log))
+
+
+def startup(quick, log, folder):
+    path = os.path.join(folder, 'startup.json')
+    _bench('startup.py', ['--repeats', '3', '--json', path], log)
+    with open(path, encoding='utf-8') as f:
+        return json.load(f)
+
+
+# ----- the page -------------------------------------------------------------------------------
+def _median(values):
+    return statistics.median(values) if values else float('nan')
+
+
+def _fmt_s(seconds):
+    return f'{seconds:.3f}' if seconds < 1 else f'{seconds:.2f}' if seconds < 10 else \
+        f'{seconds:.1f}'
+
+
+def fade_rows(result):
+    """The fade table's rows: the preset, what it solves, medians and ratios."""
+    done = result['fades']
+    ref = result['reference']
+    ref_runs = done[ref]['runs']
+    rows = []
+    for name, entry in done.items():
+        runs = entry['runs']
+        ratios = [run['solver_s'] / ref_run['solver_s']
+                  for run, ref_run in zip(runs, ref_runs) if ref_run['solver_s'] > 0]
+        times = [run['solver_s'] for run in runs]
+        work = sorted({run['work'] for run in runs})
+        unit = 'iterations' if entry['solver'] == 'newton' else 'short steps'
+        span = f"{entry['start_h']:g} to {entry['end_h']:g} h"
+        rows.append('| `{}.yaml` | {} | {}, {} | {} | {} - {} | {:.2f}x | {} {} | {} | {} / {} |'.format(
+            name, entry['scene'], entry['solver'], entry['tolerance'], _fmt_s(_median(times)),
+            _fmt_s(min(times)), _fmt_s(max(times)), _median(ratios),
+            ' / '.join(f'{w:,}' for w in work), unit, span,
+            max(run['crossings'] for run in runs), max(run['inverted_cells'] for run in runs)))
+    return rows
+
+
+def render(result):
+    """The page's Markdown text."""
+    quick = result['quick']
+    lines = [
+        '# Performance',
+        '',
+        'Today\'s figures of [asagao_ros](../README.md), written by `make performance`',
+        '(`python bench/performance.py`, about {:.0f} min here): regenerate the page rather than'.format(
+            result['total_s'] / 60.0),
+        'edit it. Speed against accuracy, knob by knob: [tradeoff.md](tradeoff.md); what is',
+        'not reached: [limits.md](limits.md); how the figures came to be: [journal.md](journal.md).',
+        '',
+        f"Measured on {result['cpu']} ({result['cores']} cores), load average "
+        f"{result['load_start']:.2f} at the start and {result['load_end']:.2f} at the end. The",
+        'cores may be shared with other work, so read the medians and the ratios (each taken',
+        'side by side in this run), not a single wall time.',
+    ]
+    if quick:
+        lines += ['', '**A `--quick` run** (cheap presets, short rounds, no start-up bench): a '
+                  'smoke test of the generator, not the figures.']
+    fades_ = result['fades']
+    ref = result['reference']
+    repeats = len(fades_[ref]['runs'])
+    lines += [
+        '',
+        '## A fade per preset',
+        '',
+        f'Each preset of `params/` from its start to the end of its fade, {repeats} rounds, the',
+        'presets interleaved in each round; seconds are the solver\'s (the long steps\' sum),',
+        f'"x `{ref}.yaml`" is the median over rounds of the preset\'s time over the `{ref}.yaml`',
+        'fade of the same round. Crossings / inverted: exact edge-triangle crossings and',
+        'inverted cells at the end (the worst round).',
+        '',
+        f'| preset | scene | solver | median s | range s | x `{ref}.yaml` | work | span | '
+        'crossings / inverted |',
+        '|---|---|---|---:|---:|---:|---|---|---:|',
+        *fade_rows(result),
+    ]
+    if 'day' in fades_ and 'flower' in fades_:
+        ratios = [d['solver_s'] / f['solver_s']
+                  for d, f in zip(fades_['day']['runs'], fades_['flower']['runs'])]
+        lines += ['', f'The day (`day.yaml`, bud to 5 h) takes {_median(ratios):.2f}x the fade '
+                  'alone (target: under 2x).']
+    lines += ['', '`garden.yaml` is not faded: each flower of a garden steps alone, so a '
+              'garden costs its flowers\' sum.']
+    s = result.get('startup')
+    lines += ['', '## Start-up', '']
+    if s:
+        lines += [
+            f"`bench/startup.py`: process start to the first `~/flower` Marker of `asagao_sim` "
+            f"({s['scene']}), median of {s['repeats']} rounds of three starts side by side:",
+            '',
+            '| start | median s | kernels compiled |',
+            '|---|---:|---:|',
+            f"| **first start after set-up** (`make venv`'s warm-up done) | "
+            f"**{s['after_setup_start_s']['median']:.2f}** | "
+            f"{max(s['kernels_compiled']['after_setup'])} |",
+            f"| second start (warm caches) | {s['second_start_s']['median']:.2f} | "
+            f"{max(s['kernels_compiled']['second'])} |",
+            f"| first start, empty caches (no set-up) | {s['first_start_s']['median']:.1f} | "
+            f"{min(s['kernels_compiled']['first'])}-{max(s['kernels_compiled']['first'])} |",
+            '',
+            f"After set-up the first start is {s['ratio_first_to_after_setup']:.0f}x faster than "
+            f"the cold one and {s['ratio_after_setup_to_second']:.2f}x the warm one; the warm-up "
+            f"itself (`python -m asagao_ros.core.warmup --params-file params/flower.yaml`) takes "
+            f"{s['warm_up_s']['median']:.0f} s (median).",
+        ]
+    else:
+        lines += ['Not measured in a `--quick` run (`python bench/startup.py`).']
+    c = result['step_cost']
+    m = c['median_us']
+    lines += [
+        '', '## One short step of the paper\'s dynamics', '',
+        f"`bench/step_cost.py`: the flower 1 h into the paper's dynamics ({c['pairs']:,} "
+        f"candidate pairs, {c['near_pairs']:,} near ones), medians of {c['repeats']} interleaved "
+        f"rounds of {c['steps']} steps:",
+        '',
+        '| part | median us |',
+        '|---|---:|',
+        f"| forces (springs, gravity) | {m['forces']:.1f} |",
+        f"| integration | {m['integration']:.1f} |",
+        f"| collision (near pairs' forces and crossing test) | {m['collision_per_step']:.1f} |",
+        f"| candidate list rebuild with distance bounds | {m['candidate_build']:,.0f} |",
+        f"| plain NumPy forces + integration | {m['numpy_forces_and_integration']:,.0f} |",
+        '',
+        f"Plain NumPy takes {c['numpy_over_numba_forces_and_integration']:.0f}x the Numba "
+        'kernels for forces and integration. The default solver (`newton`) takes no short '
+        'steps: its cost is the fade table\'s iterations.',
+    ]
+    st = result['steering']
+    lat = st['latency']
+
+    def lrow(kind, label):
+        v = lat.get(kind, {})
+        if not v.get('n'):
+            return f'| {label} | 0 | | | |'
+        return (f"| {label} | {v['n']} | {v['p50_ms']:.1f} | {v['p95_ms']:.1f} | "
+                f"{v['max_ms']:.1f} |")
+    lines += [
+        '', '## Steering', '',
+        '`bench/steering.py`: requests to `asagao_sim` while the default flower steps (the node '
+        'and this process on the same cores), timed from request to answer:',
+        '',
+        '| request | n | p50 ms | p95 ms | max ms |',
+        '|---|---:|---:|---:|---:|',
+        lrow('set', '`SetParameters` (`gamma_inner`)'),
+        lrow('set while relaxing', '... while a long step relaxes'),
+        lrow('bridge set', "the Foxglove bridge's get, set, get"),
+        lrow('service', '`~/step`, `~/pause`'),
+        '',
+        f"Target: p95 at most 100 ms. The last set took effect: "
+        f"{'yes' if st['last_set_took_effect'] else 'no'}; the node's frames "
+        f"{st['frame_wall_p50_ms']:.0f} ms median, {st['frame_wall_max_ms']:.0f} ms at most "
+        f"(load {st['load_1min']:.1f} during the run).",
+    ]
+    w = result['marker_wire']
+    lines += [
+        '', '## A Marker to the wire', '',
+        '`bench/marker_wire.py`: a flower-sized `TRIANGLE_LIST` (7,500 points and colours) to '
+        f"the bytes a publisher sends, median of {w['repeats']} interleaved rounds: "
+        f"`encode_marker` {w['fast_ms_median']:.2f} ms against message objects and "
+        f"`serialize_message` {w['slow_ms_median']:.1f} ms, **{w['speedup']:.0f}x**.",
+        '',
+    ]
+    return '\n'.join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--quick', action='store_true',
+                        help='cheap presets, short rounds, no start-up bench (a minute or two)')
+    parser.add_argument('--repeats', type=int, help='rounds of the fades (default 3, quick 2)')
+    parser.add_argument('--render-only', action='store_true',
+                        help="write the page from the last run's JSON, measuring nothing")
+    _common.add_output_arguments(parser, 'msg_docs/performance.md')
+    args = parser.parse_args(argv)
+    folder = raw_dir(args.quick)
+    os.makedirs(folder, exist_ok=True)
+    saved = os.path.join(folder, 'performance.json')
+
+    def log(text):
+        print(text, file=sys.stderr, flush=True)
+
+    if args.render_only:
+        with open(saved, encoding='utf-8') as f:
+            result = json.load(f)
+    else:
+        begin = time.perf_counter()
+        mode = 'quick' if args.quick else 'full'
+        repeats = args.repeats or (2 if args.quick else 3)
+        result = {'quick': args.quick, 'cpu': _common.cpu_name(), 'cores': os.cpu_count(),
+                  'load_start': os.getloadavg()[0], 'reference': REFERENCE[mode]}
+        result['fades'] = fades(QUICK_PRESETS if args.quick else FULL_PRESETS, repeats, log)
+        result['step_cost'] = step_cost(args.quick, log)
+        result['marker_wire'] = marker_wire(args.quick, log)
+        result['steering'] = steering(args.quick, log)
+        result['startup'] = None if args.quick else startup(args.quick, log, folder)
+        result['load_end'] = os.getloadavg()[0]
+        result['total_s'] = time.perf_counter() - begin
+        with open(saved, 'w', encoding='utf-8') as f:
+            json.dump(result, f, indent=1)
+    text = render(result)
+    if not args.no_write:
+        path = _common.output_path('performance.md', quick=args.quick, write=args.write)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        with open(path, 'w', encoding='utf-8') as f:
+            f.write(text)
+        log(f'wrote {os.path.relpath(path, _common.REPO)}')
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
