@@ -9,7 +9,7 @@ surface edge and a surface triangle sharing no node where the edge passes throug
 triangle; must be 0), inverted cells (cells with a tetrahedron turned inside out against
 the bloom; must be 0), tip radius and height, tip curl (the pillars' mean), the spread of
 the pillars' curls (``curl_range``: the five-fold symmetric flower does not stay symmetric,
-see msg_docs/measurements.md) and the flower's overall radius, then the shape descriptors
+see msg_docs/limits.md) and the flower's overall radius, then the shape descriptors
 (:mod:`asagao_ros.core.descriptors`: mouth aperture, corolla diameter and height; in the
 JSON every descriptor of :func:`~asagao_ros.core.descriptors.describe` under
 ``descriptors``, with the profile's heights once at the top, ``radius_profile_heights_m``).
