@@ -44,6 +44,9 @@ BENCH = _common.BENCH
 FULL_PRESETS = ('flower', 'accurate', 'day', 'paper', 'fast', 'live', 'pillar')
 QUICK_PRESETS = ('pillar', 'fast', 'live')
 REFERENCE = {'full': 'flower', 'quick': 'pillar'}   # the ratios' denominator
+# The paper's delta_x rule never rests on a varied flower from 2.5 h on (its long steps run
+# to the 200,000-step cap, minutes each): capped as the trade table caps it.
+CAPS = {'paper': 20_000}
 SUBPROCESS_TIMEOUT_S = 3600.0
 
 
@@ -58,27 +61,35 @@ def fade_once(name):
     """Fade ``params/<name>.yaml`` from its start to the end of its fade; a dict of the
     solver's seconds and work and the audit at the end."""
     from asagao_ros.core import Simulation
-    cfg = _common.scene_config(params_file=_common.params_path(name))
+    cfg = _config(name)
     sim = Simulation(cfg)
-    solver_s, work, settled = 0.0, 0, True
+    solver_s, work, settled, capped = 0.0, 0, True, 0
     begin = time.perf_counter()
     while sim.plant_time_h < cfg.fade_duration_h - 1e-9:
         report = sim.long_step()
         solver_s += report.wall_s
         work += report.short_steps
         settled = settled and report.settled
+        capped += bool(report.hit_cap)
     wall_s = time.perf_counter() - begin
     return {'solver_s': solver_s, 'wall_s': wall_s, 'work': work, 'settled': settled,
+            'capped_long_steps': capped,
             'crossings': int(sim.self_intersections()),
             'inverted_cells': int(sim.inverted_cells())}
 
 
+def _config(name):
+    """``params/<name>.yaml``'s SimConfig, with its cap of :data:`CAPS` if any."""
+    cfg = _common.scene_config(params_file=_common.params_path(name))
+    return cfg.replace(max_short_steps=CAPS[name]) if name in CAPS else cfg
+
+
 def describe_preset(name):
     """The preset's solver, scene and span, as the page names them."""
-    cfg = _common.scene_config(params_file=_common.params_path(name))
+    cfg = _config(name)
     start_h = -float(cfg.bloom_duration_h) if getattr(cfg, 'start', 'bloom') == 'bud' else 0.0
     return {'scene': cfg.scene, 'solver': cfg.solver, 'start_h': start_h,
-            'end_h': float(cfg.fade_duration_h),
+            'end_h': float(cfg.fade_duration_h), 'cap': CAPS.get(name),
             'tolerance': (f'{_sci(cfg.residual_tolerance_n)} N' if cfg.solver == 'newton'
                           else f'delta_x {_sci(cfg.delta_x_m)} m')}
 
@@ -98,7 +109,7 @@ def fades(presets, repeats, log):
         if name in QUICK_PRESETS:
             fade_once(name)
         else:
-            Simulation(_common.scene_config(params_file=_common.params_path(name))).long_step()
+            Simulation(_config(name)).long_step()
     runs = {name: [] for name in presets}
     for r in range(repeats):
         for name in presets:
@@ -171,8 +182,12 @@ def fade_rows(result):
         work = sorted({run['work'] for run in runs})
         unit = 'iterations' if entry['solver'] == 'newton' else 'short steps'
         span = f"{entry['start_h']:g} to {entry['end_h']:g} h"
+        capped = max(run.get('capped_long_steps', 0) for run in runs)
+        tolerance = entry['tolerance'] + (
+            f", capped at {entry['cap']:,} ({capped} long steps at the cap)"
+            if entry.get('cap') else '')
         rows.append('| `{}.yaml` | {} | {}, {} | {} | {} - {} | {:.2f}x | {} {} | {} | {} / {} |'.format(
-            name, entry['scene'], entry['solver'], entry['tolerance'], _fmt_s(_median(times)),
+            name, entry['scene'], entry['solver'], tolerance, _fmt_s(_median(times)),
             _fmt_s(min(times)), _fmt_s(max(times)), _median(ratios),
             ' / '.join(f'{w:,}' for w in work), unit, span,
             max(run['crossings'] for run in runs), max(run['inverted_cells'] for run in runs)))
@@ -210,7 +225,10 @@ def render(result):
         'presets interleaved in each round; seconds are the solver\'s (the long steps\' sum),',
         f'"x `{ref}.yaml`" is the median over rounds of the preset\'s time over the `{ref}.yaml`',
         'fade of the same round. Crossings / inverted: exact edge-triangle crossings and',
-        'inverted cells at the end (the worst round).',
+        'inverted cells at the end (the worst round).' + ''.join(
+            f' `{name}.yaml` is capped at {cap:,} short steps a long step, as the trade table'
+            ' caps it: its delta_x rule never rests on a varied flower from 2.5 h on'
+            ' ([limits.md](limits.md)).' for name, cap in CAPS.items() if name in fades_),
         '',
         f'| preset | scene | solver | median s | range s | x `{ref}.yaml` | work | span | '
         'crossings / inverted |',

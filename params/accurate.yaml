@@ -1,9 +1,7 @@
 # PRESET accurate: the rest state (Newton, as the default) to a 10 times tighter force
-# residual, 1e-8 N, for asagao_render and bench/reference.py.
-# Measured (bench/tradeoff.py, whole flower, 5 h, 2026-12-17, AMD EPYC): 17.7 s (the
-# default's 17.3 s, two fades at a time), every long step at rest, 0 self-intersections, 0 inverted; 3.8 mm RMS /
-# 18.8 mm max from the 1e-9 N reference, another rest state of the multistable flower (on
-# the core before the doubled steps 0.028 / 0.20 mm; round-off picks it; msg_docs/tradeoff.md).
+# residual, 1e-8 N, for asagao_render and bench/reference.py. Over seeds it is not told
+# apart from the reference, at about the default's cost (msg_docs/tradeoff.md); its fade's
+# time: msg_docs/performance.md. 0 self-intersections and 0 inverted cells.
 /**:
   ros__parameters:
     # Scene and resolution (read-only: set here, before the node starts)

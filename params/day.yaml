@@ -1,10 +1,8 @@
 # The whole day (the paper's future work): the flower of params/flower.yaml from the closed
 # bud (upright pillars, plant time -2 h) through its opening to full bloom (plant time 0),
 # then the fade to 5 h, every long step solved to rest (newton) with the same contact and
-# cell barriers. Measured (bench/day.py, msg_docs/measurements.md#the-day, 2026-12-17): 526
-# Newton iterations (the opening 92), 1.54x the fade's time; on today's core (an AMD EPYC)
-# 967 iterations in 19.8 s, 1.40x the fade's 14.2 s (755 iterations); every long step
-# converged, 0 exact self-intersections and 0 inverted cells at every one.
+# cell barriers: 0 exact self-intersections and 0 inverted cells. What it costs against
+# the fade alone: msg_docs/performance.md (bench/day.py side by side).
 # Every key is a parameter of asagao_sim (msg_docs/asagao_sim.md); floats keep a decimal point.
 /**:
   ros__parameters:

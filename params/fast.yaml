@@ -1,10 +1,9 @@
-# PRESET fast: a looser stopping rule and a larger short step (0.5 ms, below the 0.547 ms
-# bound; a gamma change that lowers the bound below it is refused with the reason).
-# Measured (bench/tradeoff.py, whole flower, 5 h, 2026-12-17, AMD EPYC): 0.31 s (55x faster
-# than the default's 17.3 s, two fades at a time; 0.27 s alone), 10 mm RMS / 35 mm max from the reference (the default: 3.8 / 19 mm),
-# every long step settled by delta_x, no node inside the petal, but the paper's node-face
-# collision lets edges pass through faces: up to 240 exact self-intersections and 65
-# inverted cells (the default: 0 and 0).
+# PRESET fast: the paper's dynamics with a looser stopping rule and a larger short step
+# (0.5 ms, below the 0.547 ms bound; a gamma change that lowers the bound below it is
+# refused with the reason). Well under a second for the fade (msg_docs/performance.md),
+# but another flower than the reference (msg_docs/tradeoff.md), and the paper's node-face
+# collision lets edges pass through faces: hundreds of exact self-intersections and tens
+# of inverted cells by 5 h (the default: 0 and 0).
 /**:
   ros__parameters:
     # Scene and resolution (read-only: set here, before the node starts)

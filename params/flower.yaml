@@ -1,11 +1,9 @@
 # The default scene: the whole flower with the paper's parameters (gamma_i 0.7, gamma_o 0.05),
 # every long step solved to its rest state (solver: newton, largest net force below 1e-7 N)
 # with intersection-free contact (IPC barrier, CCD line search) and cells that cannot
-# invert. Measured (bench/tradeoff.py, 5 h, 2026-12-17, AMD EPYC): 755 Newton iterations, 17.3 s,
-# every long step converged, 0 exact self-intersections and 0 inverted cells at every long
-# step; 3.8 mm RMS from the 1e-9 N reference (bench/tradeoff.py: the petal's self-contact
-# has neighbouring rest states, and round-off picks one). params/day.yaml is this flower's
-# whole day, from the bud.
+# invert: 0 exact self-intersections and 0 inverted cells at every long step. Its cost:
+# msg_docs/performance.md; its accuracy over seeds: msg_docs/tradeoff.md.
+# params/day.yaml is this flower's whole day, from the bud.
 # The paper's integrator is params/paper.yaml; the fast/live presets use it too.
 # Every key is a parameter of asagao_sim (msg_docs/asagao_sim.md); floats keep a decimal point.
 /**:

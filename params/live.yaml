@@ -1,11 +1,8 @@
-# PRESET live: what keeps the live node with plant time (every long step's stepping within
-# the 1.5 s of frame budget that 0.5 h of plant time gets at 10 Hz, 25 ms a frame) and still
-# takes any gamma change the ranges allow: a looser stopping rule, the default 0.4 ms step.
-# Measured (bench/tradeoff.py, whole flower, 5 h, 2026-12-17, AMD EPYC): 0.24 s (0.23 s alone), 10.4 mm RMS /
-# 36 mm max from the reference, slowest long step 0.05 s, no node inside the petal, up to 145 exact
-# self-intersections and 60 inverted cells (the paper's collision). bench/live.py: the node
-# keeps up with plant time (at rest 0.0 s after plant time reaches 5 h; frames 5.4 ms median,
-# 19 ms at most, of the 25 ms budget).
+# PRESET live: the paper's dynamics as cheap as keeps the live node with plant time and
+# still takes any gamma change the ranges allow: a looser stopping rule, the default
+# 0.4 ms step. Well under a second for the fade (msg_docs/performance.md), another flower
+# than the reference (msg_docs/tradeoff.md), and the paper's collision lets edges pass
+# through faces: hundreds of exact self-intersections and tens of inverted cells by 5 h.
 /**:
   ros__parameters:
     # Scene and resolution (read-only: set here, before the node starts)

@@ -1,11 +1,11 @@
 # PRESET paper: the paper's model and cost cuts (2.5): tips tested first, the axis window,
 # the lower half fixed. Deviation: tau_s 0.4 ms instead of the paper's 1 ms, which is above
 # the exponential integrator's stability bound for these springs in SI units (0.547 ms).
-# Measured (bench/tradeoff.py, whole flower, 5 h, 2026-12-17, AMD EPYC): 2.8 s, 6.4 mm RMS / 24 mm max
-# from the reference, but 65 nodes end inside the petal (testing only the tips until the
-# first contact lets the rest of the rim fold in unchecked) and up to 1,650 exact
-# self-intersections and 130 inverted cells: node-face collision cannot see an edge
-# passing through a face.
+# Testing only the tips until the first contact lets the rest of the rim fold in
+# unchecked (nodes end inside the petal), and node-face collision cannot see an edge
+# passing through a face (thousands of exact self-intersections by 5 h); with the natural
+# variation its long steps from 2.5 h run to the short-step cap (msg_docs/limits.md).
+# Cost and accuracy: msg_docs/performance.md, msg_docs/tradeoff.md.
 /**:
   ros__parameters:
     # Scene and resolution (read-only: set here, before the node starts)
