@@ -14,7 +14,7 @@ see msg_docs/limits.md) and the flower's overall radius, then the shape descript
 JSON every descriptor of :func:`~asagao_ros.core.descriptors.describe` under
 ``descriptors``, with the profile's heights once at the top, ``radius_profile_heights_m``).
 ``--plot FILE`` writes a PNG of the aperture and the diameter over plant time.
-The two new counts come from the independent audit (:mod:`asagao_ros.core.audit`), not
+The two counts come from the independent audit (:mod:`asagao_ros.core.audit`), not
 from the solver. The first entry is the bloomed state. ``--json`` prints only the JSON
 document. The ratio to the paper's processing time (Table 5: 7 h 20 min for the whole
 flower, Table 4 for one pillar) is printed too. No ROS involved.

@@ -3,8 +3,8 @@
     python bench/live.py [--presets flower,live,fast,accurate,paper] [--repeats 1] [--json]
 
 For each parameter file ``params/<preset>.yaml`` the bench starts ``asagao_sim`` on it
-(the 5 h fade in 60 s of ROS time at 10 Hz, 25 ms of stepping a frame: the files'
-defaults), subscribes to ``/diagnostics`` and records every frame until the node reports
+(the 5 h fade in 60 s of ROS time at 10 Hz, ``max_short_steps_per_frame`` of solver work
+a frame: the files' defaults), subscribes to ``/diagnostics`` and records every frame until the node reports
 ``finished`` (plant time at 5 h and the flower at rest) or ``--timeout`` passes. Per
 preset it reports:
 
@@ -13,8 +13,8 @@ preset it reports:
   their plant time allow finishes that much later.
 * ``unsettled_frames``: the share of frames whose long step was still running;
 * ``frame_hz``: diagnostics frames per second (the node's frame rate, 10 Hz asked);
-* ``wall_per_frame_s``: the median and largest frame's own wall time (budget 25 ms, the
-  frame period 100 ms), as the node measures it.
+* ``wall_per_frame_s``: the median and largest frame's own wall time (the frame period
+  100 ms), as the node measures it.
 
 ROS traffic stays on loopback in its own domain (ROS_DOMAIN_ID, default 86). Run it when
 the machine is otherwise quiet: the node shares the two cores with this process only.

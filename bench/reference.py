@@ -7,9 +7,7 @@ The reference is the rest state of every long step (:mod:`asagao_ros.core.newton
 default solver, each long step warm-started from the last) on the same scene and gammas,
 solved to a force residual of ``REFERENCE_RESIDUAL_N``, 1e-9 N (1,000 times below the
 default stopping rule), with a cap of ``--cap`` Newton iterations per long step. The paper's
-dynamics are measured against it: how far their delta_x rule stops from rest. (It was the
-dynamics themselves run to a 1e-8 N residual, about 50 minutes for the flower, and where
-their penalty contacts chatter they never came to rest.)
+dynamics are measured against it: how far their delta_x rule stops from rest.
 
 Computed through :mod:`asagao_ros.sweep` (several references at once run in parallel) and
 cached under ``bench/.cache/`` keyed by the configuration, the plant times, the residual,

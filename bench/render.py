@@ -1,6 +1,6 @@
 """Offline render of the whole fade: wall time, frames, file size, frames per second, and
 the live-rate frames (``--frames live``, the default) against one frame per long step
-(``--frames long-steps``, the render before issue 26).
+(``--frames long-steps``).
 
 Runs ``python -m asagao_ros.render --json`` on the default scene (the flower, SimConfig()
 defaults, 5 h of plant time in long steps of 0.5 h) ``--repeats`` times in each frame mode,
@@ -26,8 +26,8 @@ first, untimed warm-up run), and reports the medians of each mode side by side:
 checks, file) with almost no physics. ``--modes`` picks one mode only; ``--no-audit``
 skips the audit.
 
-Target (issue 4): the whole fade of the default scene in under 10 s. Done-when (issue 26):
-the default render has >= 300 flower frames with 0 crossings. ``--json`` prints only the
+Targets: the whole fade of the default scene in under 10 s; the default render has at
+least 300 flower frames, none with a crossing. ``--json`` prints only the
 JSON object. ``--max-short-steps`` / ``--params`` / ``--end-hours`` pass through, e.g. to
 time a capped run while the core is being tuned; ``--timeout`` bounds each run.
 """
