@@ -23,7 +23,8 @@ so it costs its flowers' sum. Speed against accuracy is ``make tradeoff``
 (msg_docs/tradeoff.md); the history of these figures is msg_docs/journal.md.
 
 Every bench's JSON is kept in ``build/performance/`` (``build/bench-quick/performance/``
-with ``--quick``), and ``--render-only`` writes the page again from it. ``--quick`` fades
+with ``--quick``), and ``--render-only`` writes the page again from it (``--resume`` measures only what an
+interrupted run left out). ``--quick`` fades
 only the cheap presets (pillar, fast, live), shortens the step, steering and Marker
 rounds and skips the start-up bench (its cold start compiles every kernel: minutes); it
 writes into ``build/bench-quick/`` unless ``--write`` (``bench/_common.py``). The page
@@ -324,11 +325,50 @@ def render(result):
     return '\n'.join(lines)
 
 
+def measure(args, saved, log):
+    """Every part measured (or, with ``--resume``, only those the saved run lacks), the
+    JSON saved after each part; the result."""
+    mode = 'quick' if args.quick else 'full'
+    repeats = args.repeats or (2 if args.quick else 3)
+    result = {}
+    if args.resume and os.path.exists(saved):
+        with open(saved, encoding='utf-8') as f:
+            result = json.load(f)
+    if result.get('quick') != args.quick:
+        result = {}
+    result.setdefault('quick', args.quick)
+    result.setdefault('cpu', _common.cpu_name())
+    result.setdefault('cores', os.cpu_count())
+    result.setdefault('load_start', os.getloadavg()[0])
+    result.setdefault('reference', REFERENCE[mode])
+    result.setdefault('measured_s', 0.0)
+    parts = [('fades', lambda: fades(QUICK_PRESETS if args.quick else FULL_PRESETS, repeats,
+                                     log)),
+             ('step_cost', lambda: step_cost(args.quick, log)),
+             ('marker_wire', lambda: marker_wire(args.quick, log)),
+             ('steering', lambda: steering(args.quick, log)),
+             ('startup', lambda: None if args.quick else startup(args.quick, log,
+                                                                  os.path.dirname(saved)))]
+    for name, run in parts:
+        if name in result:
+            continue
+        begin = time.perf_counter()
+        result[name] = run()
+        result['measured_s'] += time.perf_counter() - begin
+        result['load_end'] = os.getloadavg()[0]
+        result['total_s'] = result['measured_s']
+        with open(saved, 'w', encoding='utf-8') as f:
+            json.dump(result, f, indent=1)
+    return result
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--quick', action='store_true',
                         help='cheap presets, short rounds, no start-up bench (a minute or two)')
     parser.add_argument('--repeats', type=int, help='rounds of the fades (default 3, quick 2)')
+    parser.add_argument('--resume', action='store_true',
+                        help="keep the parts the last (interrupted) run saved, measure the rest")
     parser.add_argument('--render-only', action='store_true',
                         help="write the page from the last run's JSON, measuring nothing")
     _common.add_output_arguments(parser, 'msg_docs/performance.md')
@@ -344,20 +384,7 @@ def main(argv=None):
         with open(saved, encoding='utf-8') as f:
             result = json.load(f)
     else:
-        begin = time.perf_counter()
-        mode = 'quick' if args.quick else 'full'
-        repeats = args.repeats or (2 if args.quick else 3)
-        result = {'quick': args.quick, 'cpu': _common.cpu_name(), 'cores': os.cpu_count(),
-                  'load_start': os.getloadavg()[0], 'reference': REFERENCE[mode]}
-        result['fades'] = fades(QUICK_PRESETS if args.quick else FULL_PRESETS, repeats, log)
-        result['step_cost'] = step_cost(args.quick, log)
-        result['marker_wire'] = marker_wire(args.quick, log)
-        result['steering'] = steering(args.quick, log)
-        result['startup'] = None if args.quick else startup(args.quick, log, folder)
-        result['load_end'] = os.getloadavg()[0]
-        result['total_s'] = time.perf_counter() - begin
-        with open(saved, 'w', encoding='utf-8') as f:
-            json.dump(result, f, indent=1)
+        result = measure(args, saved, log)
     text = render(result)
     if not args.no_write:
         path = _common.output_path('performance.md', quick=args.quick, write=args.write)
