@@ -169,6 +169,11 @@ def _fmt_s(seconds):
         f'{seconds:.1f}'
 
 
+def _fmt_ratio(ratio):
+    return f'{ratio:.0f}x' if ratio >= 10 else f'{ratio:.2f}x' if ratio >= 0.1 else \
+        f'{ratio:.2g}x'
+
+
 def fade_rows(result):
     """The fade table's rows: the preset, what it solves, medians and ratios."""
     done = result['fades']
@@ -187,9 +192,9 @@ def fade_rows(result):
         tolerance = entry['tolerance'] + (
             f", capped at {entry['cap']:,} ({capped} long steps at the cap)"
             if entry.get('cap') else '')
-        rows.append('| `{}.yaml` | {} | {}, {} | {} | {} - {} | {:.2f}x | {} {} | {} | {} / {} |'.format(
+        rows.append('| `{}.yaml` | {} | {}, {} | {} | {} - {} | {} | {} {} | {} | {:,} / {:,} |'.format(
             name, entry['scene'], entry['solver'], tolerance, _fmt_s(_median(times)),
-            _fmt_s(min(times)), _fmt_s(max(times)), _median(ratios),
+            _fmt_s(min(times)), _fmt_s(max(times)), _fmt_ratio(_median(ratios)),
             ' / '.join(f'{w:,}' for w in work), unit, span,
             max(run['crossings'] for run in runs), max(run['inverted_cells'] for run in runs)))
     return rows
