@@ -152,9 +152,14 @@ def steering(quick, log):
     return _last_json(_bench('steering.py', [*args, '--json'], log))
 
 
-def startup(quick, log, folder):
+def startup(repeats, log, folder):
+    """bench/startup.py's JSON, or ``{'error': ...}`` when it failed (the page says so;
+    ``--resume`` tries it again)."""
     path = os.path.join(folder, 'startup.json')
-    _bench('startup.py', ['--repeats', '3', '--json', path], log)
+    try:
+        _bench('startup.py', ['--repeats', str(repeats), '--json', path], log)
+    except (RuntimeError, subprocess.TimeoutExpired) as error:
+        return {'error': str(error).strip().splitlines()[-1][:300]}
     with open(path, encoding='utf-8') as f:
         return json.load(f)
 
@@ -250,7 +255,9 @@ def render(result):
               'garden costs its flowers\' sum.']
     s = result.get('startup')
     lines += ['', '## Start-up', '']
-    if s:
+    if s and 'error' in s:
+        lines += [f"`bench/startup.py` failed in this run: `{s['error']}`."]
+    elif s:
         lines += [
             f"`bench/startup.py`: process start to the first `~/flower` Marker of `asagao_sim` "
             f"({s['scene']}), median of {s['repeats']} rounds of three starts side by side:",
@@ -352,10 +359,10 @@ def measure(args, saved, log):
              ('step_cost', lambda: step_cost(args.quick, log)),
              ('marker_wire', lambda: marker_wire(args.quick, log)),
              ('steering', lambda: steering(args.quick, log)),
-             ('startup', lambda: None if args.quick else startup(args.quick, log,
+             ('startup', lambda: None if args.quick else startup(args.startup_repeats, log,
                                                                   os.path.dirname(saved)))]
     for name, run in parts:
-        if name in result:
+        if name in result and not (isinstance(result[name], dict) and 'error' in result[name]):
             continue
         begin = time.perf_counter()
         result[name] = run()
@@ -372,6 +379,9 @@ def main(argv=None):
     parser.add_argument('--quick', action='store_true',
                         help='cheap presets, short rounds, no start-up bench (a minute or two)')
     parser.add_argument('--repeats', type=int, help='rounds of the fades (default 3, quick 2)')
+    parser.add_argument('--startup-repeats', type=int, default=3,
+                        help='rounds of bench/startup.py (default 3; each compiles every '
+                             'kernel twice: minutes)')
     parser.add_argument('--resume', action='store_true',
                         help="keep the parts the last (interrupted) run saved, measure the rest")
     parser.add_argument('--render-only', action='store_true',
