@@ -174,6 +174,12 @@ def _fmt_s(seconds):
         f'{seconds:.1f}'
 
 
+def _span(values):
+    """'31' or '25-28': the smallest and largest of ``values``."""
+    low, high = min(values), max(values)
+    return f'{low}' if low == high else f'{low}-{high}'
+
+
 def _fmt_ratio(ratio):
     return f'{ratio:.0f}x' if ratio >= 10 else f'{ratio:.2f}x' if ratio >= 0.1 else \
         f'{ratio:.2g}x'
@@ -270,7 +276,7 @@ def render(result):
             f"| second start (warm caches) | {s['second_start_s']['median']:.2f} | "
             f"{max(s['kernels_compiled']['second'])} |",
             f"| first start, empty caches (no set-up) | {s['first_start_s']['median']:.1f} | "
-            f"{min(s['kernels_compiled']['first'])}-{max(s['kernels_compiled']['first'])} |",
+            f"{_span(s['kernels_compiled']['first'])} |",
             '',
             f"After set-up the first start is {s['ratio_first_to_after_setup']:.0f}x faster than "
             f"the cold one and {s['ratio_after_setup_to_second']:.2f}x the warm one; the warm-up "

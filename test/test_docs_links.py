@@ -8,7 +8,6 @@ import pytest
 REPO = pathlib.Path(__file__).resolve().parent.parent
 PAGES = [REPO / 'README.md'] + sorted((REPO / 'msg_docs').glob('*.md'))
 LINK = re.compile(r'\]\(([^)#\s]+)(?:#[^)]*)?\)')
-GENERATED_LATER = {'performance.md'}   # written by make performance
 
 
 @pytest.mark.parametrize('page', PAGES, ids=lambda p: p.name)
@@ -17,8 +16,6 @@ def test_every_relative_link_names_an_existing_file(page):
         if '://' in target or target.startswith('mailto:'):
             continue
         path = (page.parent / target).resolve()
-        if path.name in GENERATED_LATER and path.parent == REPO / 'msg_docs':
-            continue
         assert path.exists(), f'{page.name} links to {target}, which does not exist'
 
 
