@@ -13,12 +13,12 @@ surface edge and a surface triangle sharing no node where the edge passes throug
 triangle; must be 0), inverted cells (cells with a tetrahedron turned inside out against
 the bloom; must be 0), tip radius and height, tip curl (the pillars' mean), the spread of
 the pillars' curls (``curl_range``: the five-fold symmetric flower does not stay symmetric,
-see msg_docs/measurements.md) and the flower's overall radius, then the shape descriptors
+see msg_docs/limits.md) and the flower's overall radius, then the shape descriptors
 (:mod:`asagao_ros.core.descriptors`: mouth aperture, corolla diameter and height; in the
 JSON every descriptor of :func:`~asagao_ros.core.descriptors.describe` under
 ``descriptors``, with the profile's heights once at the top, ``radius_profile_heights_m``).
 ``--plot FILE`` writes a PNG of the aperture and the diameter over plant time.
-The two new counts come from the independent audit (:mod:`asagao_ros.core.audit`), not
+The two counts come from the independent audit (:mod:`asagao_ros.core.audit`), not
 from the solver. The first entry is the bloomed state. ``--json`` prints only the JSON
 document. The ratio to the paper's processing time (Table 5: 7 h 20 min for the whole
 flower, Table 4 for one pillar) is printed too. No ROS involved.
