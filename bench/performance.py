@@ -321,9 +321,8 @@ def render(result):
         '',
         '| request | n | p50 ms | p95 ms | max ms |',
         '|---|---:|---:|---:|---:|',
-        lrow('set', '`SetParameters` (`gamma_inner`)'),
+        lrow('set', '`SetParameters` (`gamma_inner`; a set from Foxglove is one of these)'),
         lrow('set while relaxing', '... while a long step relaxes'),
-        lrow('bridge set', "the Foxglove bridge's get, set, get"),
         lrow('service', '`~/step`, `~/pause`'),
         '',
         f"Target: p95 at most 100 ms. The last set took effect: "

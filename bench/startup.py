@@ -97,7 +97,6 @@ def start_command(scene, run_all, output, root):
 
 def first_marker_s(executor, received, env, cmd, root):
     """Seconds from process start to the first Marker; the process is then stopped."""
-    import signal
     received.clear()
     begin = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.DEVNULL,
@@ -110,14 +109,10 @@ def first_marker_s(executor, received, env, cmd, root):
             if time.perf_counter() - begin > TIMEOUT_S:
                 raise RuntimeError(f'no Marker within {TIMEOUT_S:g} s')
             executor.spin_once(timeout_sec=0.01)
-        elapsed = received[0] - begin
-        proc.send_signal(signal.SIGINT)
-        proc.communicate(timeout=30.0)
-        return elapsed
+        return received[0] - begin
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        # The start is measured: a node slow to shut down is ended, not a failed round.
+        _common.stop_process(proc)
 
 
 def start_round(executor, received, args, root, times, compiled, warm_ups):

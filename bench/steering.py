@@ -8,9 +8,9 @@ steps, sends requests as Foxglove's Parameters panel and buttons do, one at a ti
 timed from the request to its answer in this process:
 
 * ``set``: ``gamma_inner`` alternating 0.6 / 0.7 (valid values), through the node's
-  ``rcl_interfaces/srv/SetParameters`` service, as a ROS 2 bridge sets a parameter;
-* ``bridge set``: what ``asagao_foxglove`` does for one set from the panel, a
-  GetParameters, that SetParameters and a GetParameters again (three round trips);
+  ``rcl_interfaces/srv/SetParameters`` service, as ``ros2 param set`` does and as
+  ``asagao_foxglove`` does for one set from Foxglove's panel (one round trip:
+  test/test_bridge_parameters.py);
 * ``service``: ``~/step`` (refused while running, answered from the callback) and
   ``~/pause`` true then false (each call timed).
 
@@ -62,7 +62,7 @@ class Probe:
     def __init__(self, context, node_name):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rcl_interfaces.srv import GetParameters, SetParameters
+        from rcl_interfaces.srv import SetParameters
         from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import SetBool, Trigger
         self.node = rclpy.create_node('steering_bench', context=context)
@@ -72,7 +72,6 @@ class Probe:
         self.frames = []     # /diagnostics values of the simulator, in order
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
         self.set_client = self.node.create_client(SetParameters, f'{node_name}/set_parameters')
-        self.get_client = self.node.create_client(GetParameters, f'{node_name}/get_parameters')
         self.step_client = self.node.create_client(Trigger, f'{node_name}/step')
         self.pause_client = self.node.create_client(SetBool, f'{node_name}/pause')
 
@@ -110,10 +109,6 @@ class Probe:
             raise RuntimeError(f'gamma_inner = {value} refused: {response.results[0].reason}')
         return seconds
 
-    def get_gamma(self):
-        from rcl_interfaces.srv import GetParameters
-        return self.call(self.get_client, GetParameters.Request(names=['gamma_inner']))[0]
-
     def step(self):
         from std_srvs.srv import Trigger
         seconds, response = self.call(self.step_client, Trigger.Request())
@@ -136,7 +131,7 @@ def wait_stepping(probe, proc):
         if proc.poll() is not None:
             raise RuntimeError(f'asagao_sim exited with {proc.returncode}: {proc.stderr.read()}')
         probe.spin_for(0.05)
-        ready = all(c.service_is_ready() for c in (probe.set_client, probe.get_client,
+        ready = all(c.service_is_ready() for c in (probe.set_client,
                                                    probe.step_client, probe.pause_client))
         state = probe.state
         if ready and state.get('state') == 'running' \
@@ -147,21 +142,13 @@ def wait_stepping(probe, proc):
 
 def run(probe, sets, gap_s, rng):
     """The request sequence; {kind: [(seconds, solver working)]}."""
-    samples = {'set': [], 'bridge set': [], 'service': []}
+    samples = {'set': [], 'service': []}
     values = (0.6, 0.7)
     for i in range(sets):
         probe.spin_for(rng.uniform(*gap_s))
         working = probe.state.get('settled') == 'false'
         value = values[i % 2]
-        if i % 3 == 2:
-            # The bridge's round trips for one set from the panel: before, set, after.
-            begin = time.perf_counter()
-            probe.get_gamma()
-            probe.set_gamma(value)
-            probe.get_gamma()
-            samples['bridge set'].append((time.perf_counter() - begin, working))
-        else:
-            samples['set'].append((probe.set_gamma(value), working))
+        samples['set'].append((probe.set_gamma(value), working))
         if i % 4 == 3:
             probe.spin_for(rng.uniform(*gap_s))
             samples['service'].append((probe.step(), probe.state.get('settled') == 'false'))
