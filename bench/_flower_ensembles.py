@@ -291,7 +291,9 @@ def readme_table(rows, quick):
             d = r['distances'].get(hour, {}).get(name)
             cells.append('-' if d is None else _fmt(d['w1'] * scale, 2))
         wall = '-' if r['knob'] == 'floor' else _fmt(r['wall_s'])
-        lines.append(f"| {r['label']} | {r['seeds']} | {wall} | {_fmt(r['steps'])} | "
+        # A setting whose petal passes through itself says so in words, not only in counts.
+        label = r['label'] + (' (passes through itself)' if r['crossings_max'] else '')
+        lines.append(f"| {label} | {r['seeds']} | {wall} | {_fmt(r['steps'])} | "
                      f"{r['crossings_max']} / "
                      f"{r['inverted_max']} | " + ' | '.join(cells) + f' | {verdict(r)} |')
     return lines
