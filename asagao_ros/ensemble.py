@@ -2,7 +2,7 @@
 compared as distributions; no ROS here.
 
 The flower buckles from a symmetric saddle, so one fade is one draw: which petal rolls
-where is decided by the seeded imperfection (:mod:`asagao_ros.core.variation`). A setting
+where is decided by the seeded imperfection (:mod:`asagao_ros.core.scene.variation`). A setting
 is therefore judged by the distribution of what a user sees (the shape descriptors of
 :mod:`asagao_ros.core.descriptors`) over seeds, never by one rest state:
 

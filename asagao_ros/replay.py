@@ -16,7 +16,7 @@ a long step is the rest state itself, bit for bit. The path, in this order of pr
   where CCD proves those free (:func:`simplify`, within a budget of checks), which
   straightens the path without leaving what is proven;
 * ``held``: no such path is known (the iterates were not all seen): A is shown until t_b;
-* ``unchecked``: the other solvers (the paper's dynamics, the quasi-static L-BFGS) and
+* ``unchecked``: the paper's dynamics and
   Newton without contact (barrier stiffness 0) do not keep their states apart, and their
   own rest states may cross: frames are the straight interpolation, nothing is checked.
 
@@ -26,7 +26,7 @@ path on which no vertex-triangle or edge-edge pair touches keeps the exact edge-
 count of :func:`asagao_ros.core.audit.self_intersections` at the rest state's 0.
 
 The iterates are seen through Newton's iteration-boundary callback
-(``Player(on_iteration=...)``, :func:`asagao_ros.core.newton.solve_rest_state`): an
+(``Player(on_iteration=...)``, :func:`asagao_ros.core.newton.solver.solve_rest_state`): an
 :class:`IterateRecorder` copies the positions after every accepted iteration and never
 asks the solve to stop, so the solve is bit for bit the same; a long step whose copies do
 not number its iterations plus one, or do not end at its rest state, is not trusted

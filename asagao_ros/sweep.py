@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 CORE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'core')
-# The physics a dynamics fade depends on (not the Newton or L-BFGS solver, not the node):
+# The physics a dynamics fade depends on (not the Newton solver, not the node):
 # what a reference fade (bench/reference.py) is keyed on.
 # Paths relative to asagao_ros/core; a folder stands for every file in it.
 PHYSICS_SOURCES = ('scene/', 'dynamics/', 'simulation.py')
@@ -302,7 +302,7 @@ def _where():
 
 def default_cache_dir():
     """$ASAGAO_SWEEP_CACHE, else ``sweep/`` in the package's cache folder
-    (:func:`asagao_ros.core.model.bloom_cache_dir`)."""
+    (:func:`asagao_ros.core.scene.model.bloom_cache_dir`)."""
     from asagao_ros.core.scene.model import bloom_cache_dir
     return os.environ.get('ASAGAO_SWEEP_CACHE') or os.path.join(bloom_cache_dir(), 'sweep')
 

@@ -35,7 +35,7 @@ TIME_EPS_H = 1e-9
 class Player:
     """Steps ``sim`` toward a target plant time, a bounded amount of work per frame.
 
-    ``steps_per_frame``: short steps (or Newton / L-BFGS iterations) of one frame, >= 1.
+    ``steps_per_frame``: short steps (or Newton iterations) of one frame, >= 1.
     ``max_short_steps``: cap on one long step's steps over all its frames (default the
     core's ``max_short_steps``, read at each long step). ``end_time_h``: plant time never
     passes it (default: no end). ``on_iteration``: called at every solver iteration

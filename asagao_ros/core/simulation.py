@@ -48,7 +48,7 @@ class LongStepReport:
     last_move_m: float
     wall_s: float
     rebuilds: int = 0
-    residual_n: float = math.nan  # [N] largest net force at the end (newton, quasi-static)
+    residual_n: float = math.nan  # [N] largest net force at the end (newton)
     stalled: bool = False         # the solver could lower the energy no further (round-off)
     expansions: int = 0           # newton: full steps it doubled on (newton.solver._expanded_step)
 

@@ -87,9 +87,9 @@ class Control:
 class NewtonOptions:
     """The Newton solver's settings (:mod:`..newton`), read at every solve."""
 
-    # [N] the stopping rule. 1e-7: chosen where the flower's 5 h fade followed the
-    # 1e-9 N reference (7e-7 mm, 2026-12-16); the flower is multistable and a tolerance
-    # can end on a neighbouring rest state (msg_docs/tradeoff.md, today's).
+    # [N] the stopping rule. 1e-7: 0.2 % of a node's weight, so a long step ends at rest
+    # by any measure; the flower's distributions at 1e-4 .. 1e-8 N are not told apart
+    # from the 1e-9 N reference's and cost the same (msg_docs/tradeoff.md).
     residual_tolerance_n: float = 1e-7
     barrier_distance_m: float = 1e-4     # d_hat: contact acts between pairs closer than this
     barrier_stiffness: float = 100.0     # kappa [N/m] of the contact barrier
