@@ -336,14 +336,15 @@ def test_the_box_pretests_skip_no_pair_the_exact_node_face_tests_act_on(seed):
     on are exactly those of the exact tests alone, and the forces are bit for bit those
     of the active pairs alone."""
     from asagao_ros.core.dynamics import collision
+    from asagao_ros.core.geometry.triangle import barycentric, plane_foot
     x_start, x, triangles, pair_node, pair_tri = _near_miss_scene(seed)
     thickness, stiffness = 5e-4, 30.0
     active = []
     for p, (i, f) in enumerate(zip(pair_node, pair_tri)):
         a, b, c = triangles[f]
-        foot = collision.plane_foot(x, i, a, b, c)
+        foot = plane_foot(x, i, a, b, c)
         if foot[0] and thickness - abs(foot[1]) > 0.0:
-            ok, u, w = collision.barycentric(*foot[5:])
+            ok, u, w = barycentric(*foot[5:])
             if ok and u >= 0.0 and w >= 0.0 and u + w <= 1.0:
                 active.append(p)
     active = np.array(active, dtype=np.int64)

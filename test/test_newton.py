@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from asagao_ros.core import audit
+from asagao_ros.core.geometry.tets import CELL_TETS, tet_volumes
 from asagao_ros.core.newton import contact, solver as newton
 from asagao_ros.core.linalg import projection
 from asagao_ros.core.simulation import SimConfig, Simulation, newton_solve
@@ -116,7 +117,7 @@ def test_a_full_step_is_doubled_while_the_energy_falls_but_never_through_a_face(
     none = np.zeros(0, np.int64)
     problem = newton.build_problem(free_mask=free, spring_i=none, spring_j=none,
                                    triangles=triangles, cells=np.zeros((0, 8), np.int64),
-                                   cell_tets=audit.CELL_TETS, reference_positions=x)
+                                   cell_tets=CELL_TETS, reference_positions=x)
     gravity = np.zeros_like(x)
     gravity[3:, 2] = -1e-3   # [N]
     energy = newton._Energy(problem, none, none, np.zeros(0), np.zeros(0), gravity,
@@ -377,7 +378,7 @@ def test_a_cells_analytic_projection_is_its_blocks_own_eigen_projection():
         p = rng.standard_normal((4, 3)) * 1e-3
         if trial % 2:
             p[[1, 2]] = p[[2, 1]]            # a negatively oriented tet (V0 < 0)
-        volume0 = newton.tet_volumes(p, np.array([[0, 1, 2, 3]], np.int32))[0]
+        volume0 = tet_volumes(p, np.array([[0, 1, 2, 3]], np.int32))[0]
         # Squeeze the apex towards the base's centroid: V = ratio V0, under the activation.
         ratio = rng.uniform(0.002, 0.099)
         base = p[:3].mean(axis=0)

@@ -9,8 +9,11 @@ The rooms, from the bottom (``msg_docs/architecture.md`` draws them):
   collision and its cost cuts (2.4 (5), 2.5), the stability loop (2.4 (6)), the tau bound
 - :mod:`.newton`    the rest-state solver (not in the paper): contact and cell barriers
 - :mod:`.linalg`    the Newton solver's block Cholesky and PSD projections
+- :mod:`.geometry`  what the solvers and the audit share: a triangle's frame and closest
+  point, the closest points of two segments, the tet volume and the cell's split into
+  tets, the grid broad phase
 - :mod:`.audit`     the independent oracle: exact crossings, inverted cells, curls,
-  embedded nodes (shares no code with the solvers, on purpose)
+  embedded nodes (shares no code with the solvers but :mod:`.geometry`, on purpose)
 - :mod:`.simulation` ``step(model, state)`` and ``Simulation``; :mod:`.descriptors` what
   a user sees as numbers; :mod:`.parameters` the one parameter table; :mod:`.player`,
   :mod:`.clock`, :mod:`.garden`, :mod:`.warmup` what the node needs of the core

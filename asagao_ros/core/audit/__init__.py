@@ -1,8 +1,10 @@
 """Independent audit of a petal state: surface self-intersections, inverted cells, curl.
 
 This is the oracle the tests and benchmarks judge the solver by, so it shares no code with
-the solver (nothing from dynamics/collision.py, newton/contact.py or dynamics/relaxation.py) and makes no
-topology exclusions of its own beyond what geometry forces:
+the solvers (nothing from dynamics/ or newton/; only the floating-point geometry of
+:mod:`..geometry`: the grid broad phase, which skips only pairs with disjoint boxes, the
+tet volume and the cell split) and makes no topology exclusions of its own beyond what
+geometry forces:
 
 - :func:`self_intersections` counts every (surface edge, surface triangle) pair that share
   no node and where the edge passes through the triangle, over the whole mesh. The
@@ -10,8 +12,8 @@ topology exclusions of its own beyond what geometry forces:
   are exact: a floating-point filter with Shewchuk's error bound, and exact expansion
   arithmetic when the filter cannot decide.
 - :func:`inverted_cells` and :func:`negative_volume_cells` split each hexahedral cell
-  into six tetrahedra (:data:`CELL_TETS`) and compare their orientation to a reference
-  state (the bloom).
+  into six tetrahedra (:data:`CELL_TETS`, the split the rest-state solver guards) and
+  compare their orientation to a reference state (the bloom).
 - :func:`pillar_curls_deg` measures a rib's roll as a sum of small rotations between
   consecutive cross-sections, so it cannot jump by 360 deg the way an unwrapped tip angle
   can.

@@ -1,42 +1,21 @@
-"""Inverted cells: each hexahedral cell split into six tetrahedra, their orientation
-compared with a reference state (the bloom).
+"""Inverted cells: each hexahedral cell split into six tetrahedra (the split the
+rest-state solver guards, :data:`..geometry.tets.CELL_TETS`), their orientation compared
+with a reference state (the bloom).
 """
 import numpy as np
 from numba import njit
+from ..geometry.tets import CELL_TETS, tet_volume
 from .predicates import orient3d_tuples, row_tuple
 
 # ----- cell inversion --------------------------------------------------------------------
-# Six tetrahedra of a hexahedral cell with corner (a, b, l) at a*4 + b*2 + l (a lower /
-# upper cross-section, b column, l layer): the Kuhn split, one tetrahedron per monotone
-# path 0 -> 7 along the cube's edges (the comment names the order of the steps), so every
-# tetrahedron holds the main diagonal 0-7. Vertex order is chosen so that all six have the
-# same orientation: positive volume when the l, b, a directions form a right-handed frame,
-# as in every cell of the flower (layer radially out, column counter-clockwise, section
-# up). The same split as audit/penetration.py's, reordered.
-CELL_TETS = np.array([[0, 1, 3, 7],    # l, b, a
-                      [0, 5, 1, 7],    # l, a, b (reordered)
-                      [0, 3, 2, 7],    # b, l, a (reordered)
-                      [0, 2, 6, 7],    # b, a, l
-                      [0, 4, 5, 7],    # a, l, b
-                      [0, 6, 4, 7]],   # a, b, l (reordered)
-                     dtype=np.int64)
-
-
 @njit(cache=True)
 def _tet_volumes(x, cells, tets):
     n = cells.shape[0]
     vol = np.empty((n, tets.shape[0]))
     for c in range(n):
         for t in range(tets.shape[0]):
-            a = x[cells[c, tets[t, 0]]]
-            b = x[cells[c, tets[t, 1]]]
-            p = x[cells[c, tets[t, 2]]]
-            d = x[cells[c, tets[t, 3]]]
-            ux, uy, uz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-            vx, vy, vz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
-            wx, wy, wz = d[0] - a[0], d[1] - a[1], d[2] - a[2]
-            vol[c, t] = (ux * (vy * wz - vz * wy) - uy * (vx * wz - vz * wx)
-                         + uz * (vx * wy - vy * wx)) / 6.0
+            vol[c, t] = tet_volume(x, cells[c, tets[t, 0]], cells[c, tets[t, 1]],
+                                   cells[c, tets[t, 2]], cells[c, tets[t, 3]])
     return vol
 
 

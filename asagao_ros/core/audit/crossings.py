@@ -6,6 +6,13 @@ import numpy as np
 from numba import njit
 from .predicates import UNSURE, orient3d_exact, orient3d_filter, row_tuple
 
+
+@njit(cache=True, inline='always')
+def _sure(sign, a, b, c, d):
+    # A filtered orient3d sign, or the exact one where the filter was UNSURE.
+    return orient3d_exact(a, b, c, d) if sign == UNSURE else sign
+
+
 @njit(cache=True)
 def _segment_crosses_triangle(p, q, a, b, c):
     # Segment p-q against triangle a, b, c (coordinate tuples): strictly opposite sides of
@@ -25,25 +32,18 @@ def _segment_crosses_triangle(p, q, a, b, c):
     s3 = orient3d_filter(p, q, c, a)
     if s3 != UNSURE and ((s1 != UNSURE and s1 != s3) or (s2 != UNSURE and s2 != s3)):
         return False
-    if sp == UNSURE:
-        sp = orient3d_exact(a, b, c, p)
+    sp = _sure(sp, a, b, c, p)
     if sp == 0:
         return False
-    if sq == UNSURE:
-        sq = orient3d_exact(a, b, c, q)
+    sq = _sure(sq, a, b, c, q)
     if sq == 0 or sq == sp:
         return False
-    if s1 == UNSURE:
-        s1 = orient3d_exact(p, q, a, b)
+    s1 = _sure(s1, p, q, a, b)
     if s1 == 0:
         return False
-    if s2 == UNSURE:
-        s2 = orient3d_exact(p, q, b, c)
-    if s2 != s1:
+    if _sure(s2, p, q, b, c) != s1:
         return False
-    if s3 == UNSURE:
-        s3 = orient3d_exact(p, q, c, a)
-    return s3 == s1
+    return _sure(s3, p, q, c, a) == s1
 
 
 # ----- surface self-intersections -------------------------------------------------------

@@ -24,6 +24,9 @@ import math
 import numpy as np
 from numba import njit
 
+from ..geometry.triangle import barycentric, face_edges, face_frame, plane_foot
+from ..geometry.vector import add_row, subtract_row
+
 
 @njit(cache=True, inline='always')
 def _is_excluded(i, tri, nbr_ptr, nbr_idx):
@@ -252,55 +255,6 @@ def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axi
     return pair_node, pair_tri
 
 
-@njit(cache=True, inline='always')
-def face_frame(x, a, b, c):
-    """Edges and unit normal of the triangle (a, b, c) at positions ``x`` [m]:
-    (e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, ok) with e1 = b - a, e2 = c - a and the
-    normal e1 x e2 / |e1 x e2|; ok is False (normal 0) for a degenerate face."""
-    e1x = x[b, 0] - x[a, 0]
-    e1y = x[b, 1] - x[a, 1]
-    e1z = x[b, 2] - x[a, 2]
-    e2x = x[c, 0] - x[a, 0]
-    e2y = x[c, 1] - x[a, 1]
-    e2z = x[c, 2] - x[a, 2]
-    nx = e1y * e2z - e1z * e2y
-    ny = e1z * e2x - e1x * e2z
-    nz = e1x * e2y - e1y * e2x
-    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-    if nn == 0.0:
-        return e1x, e1y, e1z, e2x, e2y, e2z, 0.0, 0.0, 0.0, False
-    return e1x, e1y, e1z, e2x, e2y, e2z, nx / nn, ny / nn, nz / nn, True
-
-
-@njit(cache=True, inline='always')
-def barycentric(e1x, e1y, e1z, e2x, e2y, e2z, px, py, pz):
-    """(ok, u, w): the point a + p of the face's plane as a + u e1 + w e2 (u, w the
-    weights of corners b and c); ok is False for a degenerate face."""
-    d00 = e1x * e1x + e1y * e1y + e1z * e1z
-    d01 = e1x * e2x + e1y * e2y + e1z * e2z
-    d11 = e2x * e2x + e2y * e2y + e2z * e2z
-    d20 = px * e1x + py * e1y + pz * e1z
-    d21 = px * e2x + py * e2y + pz * e2z
-    det = d00 * d11 - d01 * d01
-    if det <= 0.0:
-        return False, 0.0, 0.0
-    return True, (d11 * d20 - d01 * d21) / det, (d00 * d21 - d01 * d20) / det
-
-
-@njit(cache=True, inline='always')
-def plane_foot(x, i, a, b, c):
-    """Node i against the plane of triangle (a, b, c): (ok, d, nx, ny, nz, e1x, e1y, e1z,
-    e2x, e2y, e2z, fx, fy, fz) with d [m] the signed distance along the unit normal and
-    f the node's foot point relative to corner a; ok is False for a degenerate face."""
-    e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, ok = face_frame(x, a, b, c)
-    px = x[i, 0] - x[a, 0]
-    py = x[i, 1] - x[a, 1]
-    pz = x[i, 2] - x[a, 2]
-    d = px * nx + py * ny + pz * nz
-    return (ok, d, nx, ny, nz, e1x, e1y, e1z, e2x, e2y, e2z,
-            px - d * nx, py - d * ny, pz - d * nz)
-
-
 @njit(cache=True)
 def _crossing(x_start, x, i, tri, hit):
     """Does node i's step x_start[i] -> x[i] cross triangle ``tri``?
@@ -313,15 +267,8 @@ def _crossing(x_start, x, i, tri, hit):
     e1x, e1y, e1z, e2x, e2y, e2z, nx, ny, nz, ok = face_frame(x, a, b, c)
     if not ok:
         return False
-    f1x = x_start[b, 0] - x_start[a, 0]
-    f1y = x_start[b, 1] - x_start[a, 1]
-    f1z = x_start[b, 2] - x_start[a, 2]
-    f2x = x_start[c, 0] - x_start[a, 0]
-    f2y = x_start[c, 1] - x_start[a, 1]
-    f2z = x_start[c, 2] - x_start[a, 2]
-    mx = f1y * f2z - f1z * f2y
-    my = f1z * f2x - f1x * f2z
-    mz = f1x * f2y - f1y * f2x
+    # The start plane's normal unnormalised: only the start side's sign is needed.
+    _, _, _, _, _, _, mx, my, mz = face_edges(x_start, a, b, c)
     d_start = ((x_start[i, 0] - x_start[a, 0]) * mx + (x_start[i, 1] - x_start[a, 1]) * my
                + (x_start[i, 2] - x_start[a, 2]) * mz)
     d_end = (x[i, 0] - x[a, 0]) * nx + (x[i, 1] - x[a, 1]) * ny + (x[i, 2] - x[a, 2]) * nz
@@ -520,19 +467,11 @@ def contact_forces(x, force, pair_node, pair_tri, triangles, thickness, stiffnes
         gx = mag * nx
         gy = mag * ny
         gz = mag * nz
-        force[i, 0] += gx
-        force[i, 1] += gy
-        force[i, 2] += gz
+        add_row(force, i, gx, gy, gz)
         wa = 1.0 - u - w
-        force[a, 0] -= wa * gx
-        force[a, 1] -= wa * gy
-        force[a, 2] -= wa * gz
-        force[b, 0] -= u * gx
-        force[b, 1] -= u * gy
-        force[b, 2] -= u * gz
-        force[c, 0] -= w * gx
-        force[c, 1] -= w * gy
-        force[c, 2] -= w * gz
+        subtract_row(force, a, wa * gx, wa * gy, wa * gz)
+        subtract_row(force, b, u * gx, u * gy, u * gz)
+        subtract_row(force, c, w * gx, w * gy, w * gz)
     return active
 
 

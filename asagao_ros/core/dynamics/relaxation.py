@@ -7,6 +7,7 @@ The displacement that decides stability is measured after the contact response, 
 node resting on a face (pushed in, put back) counts only its sliding, and settles.
 """
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -33,18 +34,80 @@ STAT_SIZE = 7
 SCOPE_NONE, SCOPE_TIPS_FIRST, SCOPE_ALL = 0, 1, 2
 
 
+class Springs(NamedTuple):
+    """The springs a relaxation steps: endpoints ``i``, ``j`` int32 [s], stiffness ``k``
+    [N/m] and rest length ``rest`` [m], float64 [s]."""
+    i: np.ndarray
+    j: np.ndarray
+    k: np.ndarray
+    rest: np.ndarray
+
+
+class Nodes(NamedTuple):
+    """The nodes a relaxation moves and how one short step moves them: ``free`` int32
+    [f] (the others stay put), ``gravity_force`` [node_count, 3] N (m g), ``inv_mass``
+    [node_count] 1/kg (0 for fixed nodes; the contact response's weights) and the exact
+    integrator's coefficients ``decay``, ``drift``, ``gain``, ``vgain`` [node_count]
+    (:func:`.integrator.integrator_coefficients`)."""
+    free: np.ndarray
+    gravity_force: np.ndarray
+    inv_mass: np.ndarray
+    decay: np.ndarray
+    drift: np.ndarray
+    gain: np.ndarray
+    vgain: np.ndarray
+
+
+class Collision(NamedTuple):
+    """The node-face collision of a relaxation: ``scope`` (SCOPE_*), ``use_axis_window``
+    (the paper's broad phase, else a grid), the faces ``triangles`` int32 [t, 3], the node
+    neighbour lists ``nbr_ptr``/``nbr_idx``, ``tip_nodes`` int32 (the candidates of the
+    tips-first phase), the candidate skin ``margin`` [m], the resting ``offset`` [m], the
+    base plane ``base_z`` [m], and the resting contacts' ``thickness`` [m] and
+    ``stiffness`` [N/m] (0: none)."""
+    scope: int
+    use_axis_window: bool
+    triangles: np.ndarray
+    nbr_ptr: np.ndarray
+    nbr_idx: np.ndarray
+    tip_nodes: np.ndarray
+    margin: float
+    offset: float
+    base_z: float
+    thickness: float
+    stiffness: float
+
+
+class Workspace(NamedTuple):
+    """What a relaxation writes besides x and v, each [node_count, 3] m unless said:
+    ``x_start`` (each step's start), ``x_build`` (where the candidates were built),
+    ``force`` [N], ``contact_flags`` int8 [node_count] (1 for nodes in contact) and
+    ``collision_state`` int64 [1] (STATE_*, kept across calls). The fixed nodes' rows
+    of x_start and x_build must hold their positions: only the free ones are refreshed."""
+    x_start: np.ndarray
+    x_build: np.ndarray
+    force: np.ndarray
+    contact_flags: np.ndarray
+    collision_state: np.ndarray
+
+
 @njit(cache=True)
-def relax(x, v, x_start, x_build, force, contact_flags, free_nodes, spring_i, spring_j,
-          spring_k, spring_rest, gravity_force, inv_mass, decay, drift, gain, vgain, delta_x,
-          max_steps, scope, use_axis_window, triangles, nbr_ptr, nbr_idx, tip_nodes,
-          collision_state, margin, offset, base_z, audit, contact_thickness,
-          contact_stiffness):
+def relax(x, v, springs, nodes, collision, work, delta_x, max_steps, audit):
     """Run short steps until stable or ``max_steps``; positions/velocities change in place.
 
+    ``springs`` :class:`Springs`, ``nodes`` :class:`Nodes`, ``collision``
+    :class:`Collision`, ``work`` :class:`Workspace`; ``delta_x`` [m] the stability rule;
+    ``audit``: count the crossings left unresolved (a full pass over every face, slow).
     Returns a float64 array of STAT_SIZE: steps taken, settled (1/0), node contacts
     resolved, audited crossings left unresolved (only counted when ``audit``), candidate
     list rebuilds, the last step's largest displacement [m], base-plane contacts.
     """
+    # The bundles' fields under the names the loop reads (tuple fields, no copies).
+    spring_i, spring_j, spring_k, spring_rest = springs
+    free_nodes, gravity_force, inv_mass, decay, drift, gain, vgain = nodes
+    (scope, use_axis_window, triangles, nbr_ptr, nbr_idx, tip_nodes, margin, offset,
+     base_z, contact_thickness, contact_stiffness) = collision
+    x_start, x_build, force, contact_flags, collision_state = work
     stats = np.zeros(STAT_SIZE)
     pair_node = np.empty(0, dtype=np.int32)
     pair_tri = np.empty(0, dtype=np.int32)

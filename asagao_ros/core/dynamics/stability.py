@@ -17,6 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ..scene.springs import spring_vector
+
 
 @njit(cache=True)
 def _stiffness_times(x, spring_i, spring_j, spring_k, spring_rest, free_mask, vec, out):
@@ -24,10 +26,8 @@ def _stiffness_times(x, spring_i, spring_j, spring_k, spring_rest, free_mask, ve
     for s in range(spring_i.shape[0]):
         i = spring_i[s]
         j = spring_j[s]
-        dx = x[j, 0] - x[i, 0]
-        dy = x[j, 1] - x[i, 1]
-        dz = x[j, 2] - x[i, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        # n points from j to i; k [n n^T + t (I - n n^T)] is even in n, bit for bit.
+        dx, dy, dz, length = spring_vector(x, i, j)
         if length <= 0.0:
             continue
         nx, ny, nz = dx / length, dy / length, dz / length

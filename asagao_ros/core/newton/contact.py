@@ -27,6 +27,9 @@ import math
 import numpy as np
 from numba import njit
 
+from ..geometry.segment import segment_segment_params
+from ..geometry.triangle import point_triangle_weights
+
 # How close to its start distance a pair may come in one CCD-limited step: the step
 # stops once the distance has fallen to this fraction of the start (C-IPC uses 0.1).
 CCD_MIN_FRACTION = 0.1
@@ -61,79 +64,7 @@ def barrier_d2(d, d_hat):
     return -2.0 * math.log(d / d_hat) - 4.0 * q + q * q
 
 
-# ----- closest points ----------------------------------------------------------------------
-@njit(cache=True)
-def point_triangle_weights(p, a, b, c):
-    """Barycentric weights (w_a, w_b, w_c) of the point of triangle abc closest to p
-    (Ericson, Real-Time Collision Detection, 5.1.5)."""
-    abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-    acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
-    apx, apy, apz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
-    d1 = abx * apx + aby * apy + abz * apz
-    d2 = acx * apx + acy * apy + acz * apz
-    if d1 <= 0.0 and d2 <= 0.0:
-        return 1.0, 0.0, 0.0
-    bpx, bpy, bpz = p[0] - b[0], p[1] - b[1], p[2] - b[2]
-    d3 = abx * bpx + aby * bpy + abz * bpz
-    d4 = acx * bpx + acy * bpy + acz * bpz
-    if d3 >= 0.0 and d4 <= d3:
-        return 0.0, 1.0, 0.0
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        v = d1 / (d1 - d3)
-        return 1.0 - v, v, 0.0
-    cpx, cpy, cpz = p[0] - c[0], p[1] - c[1], p[2] - c[2]
-    d5 = abx * cpx + aby * cpy + abz * cpz
-    d6 = acx * cpx + acy * cpy + acz * cpz
-    if d6 >= 0.0 and d5 <= d6:
-        return 0.0, 0.0, 1.0
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        w = d2 / (d2 - d6)
-        return 1.0 - w, 0.0, w
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return 0.0, 1.0 - w, w
-    denom = va + vb + vc
-    if denom <= 0.0:  # degenerate (zero-area) triangle: fall back to its first corner
-        return 1.0, 0.0, 0.0
-    v = vb / denom
-    w = vc / denom
-    return 1.0 - v - w, v, w
-
-
-@njit(cache=True)
-def segment_segment_params(p1, q1, p2, q2):
-    """Parameters (s, t) in [0, 1] of the closest points p1 + s (q1 - p1) and
-    p2 + t (q2 - p2) of two segments (Ericson 5.1.9, degenerate cases included)."""
-    d1x, d1y, d1z = q1[0] - p1[0], q1[1] - p1[1], q1[2] - p1[2]
-    d2x, d2y, d2z = q2[0] - p2[0], q2[1] - p2[1], q2[2] - p2[2]
-    rx, ry, rz = p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]
-    a = d1x * d1x + d1y * d1y + d1z * d1z
-    e = d2x * d2x + d2y * d2y + d2z * d2z
-    f = d2x * rx + d2y * ry + d2z * rz
-    eps = 1e-30
-    if a <= eps and e <= eps:
-        return 0.0, 0.0
-    if a <= eps:
-        return 0.0, min(max(f / e, 0.0), 1.0)
-    c = d1x * rx + d1y * ry + d1z * rz
-    if e <= eps:
-        return min(max(-c / a, 0.0), 1.0), 0.0
-    b = d1x * d2x + d1y * d2y + d1z * d2z
-    denom = a * e - b * b
-    s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-20 * a * e else 0.0
-    t = (b * s + f) / e
-    if t < 0.0:
-        t = 0.0
-        s = min(max(-c / a, 0.0), 1.0)
-    elif t > 1.0:
-        t = 1.0
-        s = min(max((b - c) / a, 0.0), 1.0)
-    return s, t
-
-
+# ----- pair stencils -----------------------------------------------------------------------
 @njit(cache=True)
 def pair_stencil(x, kind, first, second, vertices, edges, triangles, nodes, weights):
     """Fill the pair's four ``nodes`` and ``weights`` (see the module docstring) and

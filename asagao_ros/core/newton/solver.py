@@ -52,7 +52,7 @@ over the free nodes' positions. This module finds it by Newton's method:
   lower the energy at all; or at the iteration cap.
 
 Cells: each hexahedral cell is split into the six tetrahedra of
-:data:`asagao_ros.core.audit.CELL_TETS`; b_v is the barrier of :mod:`.contact` on the
+:data:`asagao_ros.core.geometry.tets.CELL_TETS`; b_v is the barrier of :mod:`.contact` on the
 ratio V / V0 with activation ``volume_activation`` (dimensionless) and stiffness
 ``volume_stiffness_pa`` [Pa = J/m^3]. It is zero while every tet keeps more than that
 fraction of its bloom volume, so it changes nothing until a cell is about to fold.
@@ -68,9 +68,11 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 from threadpoolctl import ThreadpoolController
 
+from ..geometry.tets import tet_volume_gradient, tet_volumes
+from ..geometry.vector import add_row, subtract_row
 from ..linalg import block_cholesky, projection
+from ..scene.springs import spring_energy, spring_vector
 from . import contact
-from ..scene.springs import spring_energy
 
 ARMIJO_C = 1e-4
 # The Levenberg-Marquardt shift [N/m]: raised 10x after a step cut below half its
@@ -203,20 +205,6 @@ class NewtonReport:
 
 # ----- energy terms ------------------------------------------------------------------------
 @njit(cache=True)
-def tet_volumes(x, tets):
-    """Signed volumes [m^3] of tets [k, 4]: (b - a) . ((c - a) x (d - a)) / 6."""
-    out = np.empty(tets.shape[0])
-    for t in range(tets.shape[0]):
-        a, b, c, d = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
-        ux, uy, uz = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
-        vx, vy, vz = x[c, 0] - x[a, 0], x[c, 1] - x[a, 1], x[c, 2] - x[a, 2]
-        wx, wy, wz = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
-        out[t] = (ux * (vy * wz - vz * wy) + uy * (vz * wx - vx * wz)
-                  + uz * (vx * wy - vy * wx)) / 6.0
-    return out
-
-
-@njit(cache=True)
 def _spring_terms(x, spring_i, spring_j, spring_k, spring_rest, grad, blocks, project):
     """Spring energy [J]; adds its gradient [N] to ``grad``; writes each spring's 3x3
     Hessian block [N/m] k (n n^T + (1 - L0/l)(I - n n^T)) to ``blocks``, with ``project``
@@ -225,22 +213,15 @@ def _spring_terms(x, spring_i, spring_j, spring_k, spring_rest, grad, blocks, pr
     for s in range(spring_i.shape[0]):
         i = spring_i[s]
         j = spring_j[s]
-        dx = x[i, 0] - x[j, 0]
-        dy = x[i, 1] - x[j, 1]
-        dz = x[i, 2] - x[j, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz, length = spring_vector(x, i, j)
         k = spring_k[s]
         stretch = length - spring_rest[s]
         e += 0.5 * k * stretch * stretch
         if length <= 0.0:
             continue
         scale = k * stretch / length
-        grad[i, 0] += scale * dx
-        grad[i, 1] += scale * dy
-        grad[i, 2] += scale * dz
-        grad[j, 0] -= scale * dx
-        grad[j, 1] -= scale * dy
-        grad[j, 2] -= scale * dz
+        add_row(grad, i, scale * dx, scale * dy, scale * dz)
+        subtract_row(grad, j, scale * dx, scale * dy, scale * dz)
         n0, n1, n2 = dx / length, dy / length, dz / length
         transverse = 1.0 - spring_rest[s] / length
         if project:
@@ -268,11 +249,9 @@ def _tet_terms(x, tets, volume0, activation, stiffness, grad, term_nodes, term_b
         ux, uy, uz = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
         vx, vy, vz = x[c, 0] - x[a, 0], x[c, 1] - x[a, 1], x[c, 2] - x[a, 2]
         wx, wy, wz = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
-        # Gradients of V with respect to corners b, c, d (a's is minus their sum).
-        gbx, gby, gbz = (vy * wz - vz * wy) / 6.0, (vz * wx - vx * wz) / 6.0, (vx * wy - vy * wx) / 6.0
-        gcx, gcy, gcz = (wy * uz - wz * uy) / 6.0, (wz * ux - wx * uz) / 6.0, (wx * uy - wy * ux) / 6.0
-        gdx, gdy, gdz = (uy * vz - uz * vy) / 6.0, (uz * vx - ux * vz) / 6.0, (ux * vy - uy * vx) / 6.0
-        volume = ux * gbx + uy * gby + uz * gbz
+        # V and its gradients with respect to corners b, c, d (a's is minus their sum).
+        volume, gbx, gby, gbz, gcx, gcy, gcz, gdx, gdy, gdz = tet_volume_gradient(
+            ux, uy, uz, vx, vy, vz, wx, wy, wz)
         ratio = volume / volume0[t]
         smallest = min(smallest, ratio)
         if ratio >= activation:
@@ -312,12 +291,11 @@ def _volume_gradient(p, g):
     ux, uy, uz = p[1, 0] - p[0, 0], p[1, 1] - p[0, 1], p[1, 2] - p[0, 2]
     vx, vy, vz = p[2, 0] - p[0, 0], p[2, 1] - p[0, 1], p[2, 2] - p[0, 2]
     wx, wy, wz = p[3, 0] - p[0, 0], p[3, 1] - p[0, 1], p[3, 2] - p[0, 2]
-    g[3], g[4], g[5] = (vy * wz - vz * wy) / 6.0, (vz * wx - vx * wz) / 6.0, (vx * wy - vy * wx) / 6.0
-    g[6], g[7], g[8] = (wy * uz - wz * uy) / 6.0, (wz * ux - wx * uz) / 6.0, (wx * uy - wy * ux) / 6.0
-    g[9], g[10], g[11] = (uy * vz - uz * vy) / 6.0, (uz * vx - ux * vz) / 6.0, (ux * vy - uy * vx) / 6.0
+    volume, g[3], g[4], g[5], g[6], g[7], g[8], g[9], g[10], g[11] = tet_volume_gradient(
+        ux, uy, uz, vx, vy, vz, wx, wy, wz)
     for a in range(3):
         g[a] = -(g[3 + a] + g[6 + a] + g[9 + a])
-    return ux * g[3] + uy * g[4] + uz * g[5]
+    return volume
 
 
 @njit(cache=True)

@@ -26,9 +26,11 @@ from . import topology as topo
 from .bloom import (assemble_flower, bloom_rest_factors, place_radially,
                     upright_pillar_positions)
 from ..dynamics.collision import interior_cross_sections
+from ..geometry.tets import CELL_TETS
 from .config import spring_constants, validate_config
 from ..dynamics.integrator import integrator_coefficients
-from ..dynamics.relaxation import SCOPE_NONE, relax
+from ..dynamics.relaxation import (SCOPE_NONE, Collision, Nodes, Springs, Workspace,
+                                   relax)
 from ..dynamics.stability import largest_stiffness_eigenvalue, stable_tau
 from .variation import rest_length_factors
 
@@ -113,7 +115,7 @@ class Model:
         fixed = t.node_section == 0
         problem = newton.build_problem(
             free_mask=~fixed, spring_i=self.spring_i, spring_j=self.spring_j,
-            triangles=t.triangles, cells=t.cells, cell_tets=audit.CELL_TETS,
+            triangles=t.triangles, cells=t.cells, cell_tets=CELL_TETS,
             reference_positions=self.bud_assembly)
         return Moves(fixed, np.flatnonzero(~fixed).astype(np.int32),
                      np.arange(t.spring_count), problem)
@@ -182,7 +184,7 @@ def build_model(cfg):
     active = np.flatnonzero(~(fixed[parts.spring_i] & fixed[parts.spring_j]))
     rest_problem = newton.build_problem(
         free_mask=~fixed, spring_i=parts.spring_i[active], spring_j=parts.spring_j[active],
-        triangles=t.triangles, cells=t.cells, cell_tets=audit.CELL_TETS,
+        triangles=t.triangles, cells=t.cells, cell_tets=CELL_TETS,
         reference_positions=bloom['bloom_positions'])
     fading = Moves(fixed, np.flatnonzero(~fixed).astype(np.int32), active, rest_problem)
     model = Model(**vars(parts), **bloom, fading=fading,
@@ -276,12 +278,13 @@ def _bend_pillar(cfg, topology, upright, damping_c):
     v = np.zeros_like(x)
     decay, drift, gain, vgain = integrator_coefficients(mass, damping_c, cfg.tau_s)
     nbr_ptr, nbr_idx = topo.node_neighbours(topology)
-    relax(x, v, x.copy(), x.copy(), np.empty_like(x),
-          np.zeros(topology.node_count, np.int8), free, idx[:, 0].copy(), idx[:, 1].copy(),
-          k, rest, gravity, np.zeros(topology.node_count), decay, drift, gain, vgain,
-          BLOOM_DELTA_X_M, BLOOM_MAX_STEPS, SCOPE_NONE, True,
-          topology.triangles, nbr_ptr, nbr_idx, free[:0], np.zeros(1, np.int64),
-          cfg.contact_margin_m, cfg.contact_offset_m, -1.0, False, 0.0, 0.0)
+    relax(x, v, Springs(idx[:, 0].copy(), idx[:, 1].copy(), k, rest),
+          Nodes(free, gravity, np.zeros(topology.node_count), decay, drift, gain, vgain),
+          Collision(SCOPE_NONE, True, topology.triangles, nbr_ptr, nbr_idx, free[:0],
+                    cfg.contact_margin_m, cfg.contact_offset_m, -1.0, 0.0, 0.0),
+          Workspace(x.copy(), x.copy(), np.empty_like(x),
+                    np.zeros(topology.node_count, np.int8), np.zeros(1, np.int64)),
+          BLOOM_DELTA_X_M, BLOOM_MAX_STEPS, False)
     _bloom_cache_store(key, x)
     return x, rest, tau_max
 
@@ -302,14 +305,17 @@ def relax_short_steps(model, cfg, x, v, rest, free_nodes, *, delta_x, max_steps,
     build = x.copy()
     force = np.empty_like(x)
     flags = np.zeros(x.shape[0], dtype=np.int8)
-    stats = relax(x, v, scratch, build, force, flags, free_nodes,
-                  model.spring_i[active], model.spring_j[active], model.spring_k[active],
-                  rest[active], model.gravity_force, inverse_mass(model, free_nodes), decay,
-                  drift, gain, vgain,
-                  delta_x, max_steps, scope, cfg.axis_window, model.collision_triangles,
-                  model.nbr_ptr, model.nbr_idx, model.tip_nodes, collision_state,
-                  cfg.contact_margin_m, cfg.contact_offset_m, 0.0, audit,
-                  cfg.contact_thickness_m, cfg.contact_stiffness)
+    stats = relax(x, v,
+                  Springs(model.spring_i[active], model.spring_j[active],
+                          model.spring_k[active], rest[active]),
+                  Nodes(free_nodes, model.gravity_force, inverse_mass(model, free_nodes),
+                        decay, drift, gain, vgain),
+                  Collision(scope, cfg.axis_window, model.collision_triangles, model.nbr_ptr,
+                            model.nbr_idx, model.tip_nodes, cfg.contact_margin_m,
+                            cfg.contact_offset_m, 0.0, cfg.contact_thickness_m,
+                            cfg.contact_stiffness),
+                  Workspace(scratch, build, force, flags, collision_state),
+                  delta_x, max_steps, audit)
     return stats, flags
 
 

@@ -11,6 +11,19 @@ import math
 import numpy as np
 from numba import njit
 
+from ..geometry.vector import add_row, subtract_row
+
+
+@njit(cache=True, inline='always')
+def spring_vector(x, i, j):
+    """(dx, dy, dz, length): the spring from node j to node i, x_i - x_j [m], and its
+    length [m]. Every spring loop of the core starts here (the forces, the energy, the
+    rest-state solver's Hessian, the tau bound's stiffness product)."""
+    dx = x[i, 0] - x[j, 0]
+    dy = x[i, 1] - x[j, 1]
+    dz = x[i, 2] - x[j, 2]
+    return dx, dy, dz, math.sqrt(dx * dx + dy * dy + dz * dz)
+
 
 @njit(cache=True, fastmath=False)
 def spring_forces(x, spring_i, spring_j, spring_k, spring_rest, gravity_force, force):
@@ -24,22 +37,15 @@ def spring_forces(x, spring_i, spring_j, spring_k, spring_rest, gravity_force, f
     for s in range(spring_i.shape[0]):
         i = spring_i[s]
         j = spring_j[s]
-        dx = x[i, 0] - x[j, 0]
-        dy = x[i, 1] - x[j, 1]
-        dz = x[i, 2] - x[j, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz, length = spring_vector(x, i, j)
         if length <= 0.0:
             continue
         scale = -spring_k[s] * (length - spring_rest[s]) / length
         fx = scale * dx
         fy = scale * dy
         fz = scale * dz
-        force[i, 0] += fx
-        force[i, 1] += fy
-        force[i, 2] += fz
-        force[j, 0] -= fx
-        force[j, 1] -= fy
-        force[j, 2] -= fz
+        add_row(force, i, fx, fy, fz)
+        subtract_row(force, j, fx, fy, fz)
 
 
 @njit(cache=True)
@@ -47,11 +53,7 @@ def spring_energy(x, spring_i, spring_j, spring_k, spring_rest):
     """Elastic energy sum 1/2 k (|x_i - x_j| - L0)^2 [J]."""
     e = 0.0
     for s in range(spring_i.shape[0]):
-        i = spring_i[s]
-        j = spring_j[s]
-        dx = x[i, 0] - x[j, 0]
-        dy = x[i, 1] - x[j, 1]
-        dz = x[i, 2] - x[j, 2]
-        stretch = math.sqrt(dx * dx + dy * dy + dz * dz) - spring_rest[s]
+        _, _, _, length = spring_vector(x, spring_i[s], spring_j[s])
+        stretch = length - spring_rest[s]
         e += 0.5 * spring_k[s] * stretch * stretch
     return e
