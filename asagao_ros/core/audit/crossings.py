@@ -4,6 +4,7 @@ welding of a published TRIANGLE_LIST back into an indexed mesh.
 """
 import numpy as np
 from numba import njit
+from ..geometry.grid import element_boxes, overlapping_boxes
 from .predicates import UNSURE, orient3d_exact, orient3d_filter, row_tuple
 
 
@@ -100,24 +101,6 @@ def _triangle_edge_index(triangles, edges):
 
 
 @njit(cache=True)
-def _boxes(x, items, width):
-    # Axis-aligned boxes [count, 6] (lo xyz, hi xyz) of node tuples of ``width`` nodes.
-    n = items.shape[0]
-    box = np.empty((n, 6))
-    for f in range(n):
-        for d in range(3):
-            lo = x[items[f, 0], d]
-            hi = lo
-            for k in range(1, width):
-                v = x[items[f, k], d]
-                lo = min(lo, v)
-                hi = max(hi, v)
-            box[f, d] = lo
-            box[f, 3 + d] = hi
-    return box
-
-
-@njit(cache=True)
 def _record(e, f, edge_hit, tri_hit, pairs, count):
     # A crossing: flags, and the pair itself while there is room.
     edge_hit[e] = 1
@@ -128,117 +111,36 @@ def _record(e, f, edge_hit, tri_hit, pairs, count):
     return count + 1
 
 
-@njit(cache=True, inline='always')
-def _cell_of(v, origin, inv_h, dim):
-    # Grid index of coordinate v: fl((v - origin) * inv_h) is monotone in v, so two
-    # intervals that overlap get index ranges that overlap.
-    k = int((v - origin) * inv_h)
-    if k < 0:
-        return 0
-    if k >= dim:
-        return dim - 1
-    return k
-
-
 @njit(cache=True)
 def _grid_crossings(x, edges, triangles, edge_hit, tri_hit, pairs):
     """Uniform-grid broad phase over edge and triangle boxes, exact narrow phase.
 
-    Every triangle is binned in all grid cells its axis-aligned box touches; an edge is
-    tested against the triangles binned in the cells its own box touches, once each, and
-    only where the two boxes overlap or touch. Two boxes that overlap share a grid cell
-    (the cell index is a monotone function of the coordinate), so only pairs with disjoint
-    boxes are skipped. Returns the crossing count.
+    Every (edge, triangle) pair whose axis-aligned boxes overlap or touch
+    (:func:`..geometry.grid.overlapping_boxes`, which misses none: only pairs with
+    disjoint boxes are skipped) and that shares no node gets the exact test. Returns the
+    crossing count.
     """
     ne = edges.shape[0]
     nt = triangles.shape[0]
     if ne == 0 or nt == 0:
         return 0
-    ebox = _boxes(x, edges, 2)
-    tbox = _boxes(x, triangles, 3)
-    lo = np.empty(3)
-    hi = np.empty(3)
-    size = 0.0
-    for d in range(3):
-        lo[d] = min(tbox[:, d].min(), ebox[:, d].min())
-        hi[d] = max(tbox[:, 3 + d].max(), ebox[:, 3 + d].max())
-    for f in range(nt):
-        size += max(tbox[f, 3] - tbox[f, 0], max(tbox[f, 4] - tbox[f, 1], tbox[f, 5] - tbox[f, 2]))
-    # Cells half a triangle across (measured fastest on the flower: fewer triangles per
-    # cell, each binned in a few more cells). At most 128 cells per axis, so a huge
-    # outlier cannot make the grid huge.
-    h = 0.5 * size / nt
-    dim = np.ones(3, dtype=np.int64)
-    inv_h = np.zeros(3)
-    for d in range(3):
-        extent = hi[d] - lo[d]
-        if h > 0.0 and extent > 0.0:
-            dim[d] = min(128, max(1, int(extent / h) + 1))
-            inv_h[d] = dim[d] / extent
-    nx, ny, nz = dim[0], dim[1], dim[2]
-    start = np.zeros(nx * ny * nz + 1, dtype=np.int64)
-    trange = np.empty((nt, 6), dtype=np.int64)
-    for f in range(nt):
-        for d in range(3):
-            trange[f, d] = _cell_of(tbox[f, d], lo[d], inv_h[d], dim[d])
-            trange[f, 3 + d] = _cell_of(tbox[f, 3 + d], lo[d], inv_h[d], dim[d])
-        for i in range(trange[f, 0], trange[f, 3] + 1):
-            for j in range(trange[f, 1], trange[f, 4] + 1):
-                for k in range(trange[f, 2], trange[f, 5] + 1):
-                    start[(i * ny + j) * nz + k + 1] += 1
-    for cell in range(nx * ny * nz):
-        start[cell + 1] += start[cell]
-    fill = start[:-1].copy()
-    binned = np.empty(start[-1], dtype=np.int64)
-    for f in range(nt):
-        for i in range(trange[f, 0], trange[f, 3] + 1):
-            for j in range(trange[f, 1], trange[f, 4] + 1):
-                for k in range(trange[f, 2], trange[f, 5] + 1):
-                    cell = (i * ny + j) * nz + k
-                    binned[fill[cell]] = f
-                    fill[cell] += 1
-    seen = np.full(nt, -1, dtype=np.int64)  # the last edge each triangle was tested with
+    elo, ehi = element_boxes(x, edges, 0.0, None)
+    tlo, thi = element_boxes(x, triangles, 0.0, None)
+    found = overlapping_boxes(elo, ehi, tlo, thi)
     count = 0
-    for e in range(ne):
+    for r in range(found.shape[0]):
+        e = found[r, 0]
+        f = found[r, 1]
         p = edges[e, 0]
         q = edges[e, 1]
-        pp = row_tuple(x, p)
-        qq = row_tuple(x, q)
-        # The edge's box in locals: the stores to seen[] below would otherwise force
-        # reloads (no aliasing information between the arrays).
-        ex0 = ebox[e, 0]
-        ey0 = ebox[e, 1]
-        ez0 = ebox[e, 2]
-        ex1 = ebox[e, 3]
-        ey1 = ebox[e, 4]
-        ez1 = ebox[e, 5]
-        i0 = _cell_of(ebox[e, 0], lo[0], inv_h[0], nx)
-        i1 = _cell_of(ebox[e, 3], lo[0], inv_h[0], nx)
-        j0 = _cell_of(ebox[e, 1], lo[1], inv_h[1], ny)
-        j1 = _cell_of(ebox[e, 4], lo[1], inv_h[1], ny)
-        k0 = _cell_of(ebox[e, 2], lo[2], inv_h[2], nz)
-        k1 = _cell_of(ebox[e, 5], lo[2], inv_h[2], nz)
-        for i in range(i0, i1 + 1):
-            for j in range(j0, j1 + 1):
-                for k in range(k0, k1 + 1):
-                    cell = (i * ny + j) * nz + k
-                    for m in range(start[cell], start[cell + 1]):
-                        f = binned[m]
-                        if seen[f] == e:
-                            continue
-                        seen[f] = e
-                        # One branch for the six comparisons (& does not short-circuit).
-                        if ((ex0 > tbox[f, 3]) | (tbox[f, 0] > ex1) | (ey0 > tbox[f, 4])
-                                | (tbox[f, 1] > ey1) | (ez0 > tbox[f, 5]) | (tbox[f, 2] > ez1)):
-                            continue
-                        a = triangles[f, 0]
-                        b = triangles[f, 1]
-                        c = triangles[f, 2]
-                        if p == a or p == b or p == c or q == a or q == b or q == c:
-                            continue  # sharing a node: never a crossing
-                        if _segment_crosses_triangle(pp, qq, row_tuple(x, a), row_tuple(x, b),
-                                                     row_tuple(x, c)):
-                            count = _record(e, f, edge_hit, tri_hit, pairs, count)
+        a = triangles[f, 0]
+        b = triangles[f, 1]
+        c = triangles[f, 2]
+        if p == a or p == b or p == c or q == a or q == b or q == c:
+            continue  # sharing a node: never a crossing
+        if _segment_crosses_triangle(row_tuple(x, p), row_tuple(x, q), row_tuple(x, a),
+                                     row_tuple(x, b), row_tuple(x, c)):
+            count = _record(e, f, edge_hit, tri_hit, pairs, count)
     return count
 
 

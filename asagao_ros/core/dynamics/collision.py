@@ -24,6 +24,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ..geometry.grid import element_boxes, overlapping_boxes
 from ..geometry.triangle import barycentric, face_edges, face_frame, plane_foot
 from ..geometry.vector import add_row, subtract_row
 
@@ -62,28 +63,14 @@ def triangle_z_ranges(x, triangles):
     return zlo, zhi
 
 
-@njit(cache=True)
-def _triangle_boxes(x, triangles):
-    t = triangles.shape[0]
-    box = np.empty((t, 6))
-    for f in range(t):
-        for d in range(3):
-            a = x[triangles[f, 0], d]
-            b = x[triangles[f, 1], d]
-            c = x[triangles[f, 2], d]
-            box[f, d] = min(a, min(b, c))
-            box[f, 3 + d] = max(a, max(b, c))
-    return box
-
-
 @njit(cache=True, inline='always')
-def _box_distance2(x, i, box, f):
+def _box_distance2(x, i, lo, hi, f):
     # Without branches: which side of a face's box a node lies on is a coin toss for the
     # branch predictor, and the broad phase runs this for every face of a node's cell.
     d2 = 0.0
     for d in range(3):
         p = x[i, d]
-        g = max(box[f, d] - p, p - box[f, 3 + d], 0.0)
+        g = max(lo[f, d] - p, p - hi[f, d], 0.0)
         d2 += g * g
     return d2
 
@@ -130,12 +117,12 @@ def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axi
     ``nodes`` int32 [k] are the nodes to test. Two broad phases:
     - ``use_axis_window`` (the paper's cut, 2.5): triangles sorted by lowest z; a node
       looks at those whose z-range overlaps [z - margin, z + margin].
-    - otherwise a uniform grid (cells about a face wide, each face registered in every
-      cell its inflated box overlaps): a node looks only at the faces of its own cell, so
-      the cost no longer grows with how many faces share the node's height.
+    - otherwise the uniform grid of :func:`..geometry.grid.overlapping_boxes`: the
+      nodes' points against the faces' boxes grown by the margin, so the cost no longer
+      grows with how many faces share the node's height.
     Returns ``(pair_node, pair_tri)`` int32 arrays, grouped by node.
     """
-    box = _triangle_boxes(x, triangles)
+    lo, hi = element_boxes(x, triangles, 0.0, None)
     t_count = triangles.shape[0]
     pn = np.empty(4 * nodes.shape[0] + 64, dtype=np.int32)
     pt = np.empty(4 * nodes.shape[0] + 64, dtype=np.int32)
@@ -144,9 +131,9 @@ def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axi
     if t_count == 0 or nodes.shape[0] == 0:
         return pn[:0].copy(), pt[:0].copy()
     if use_axis_window:
-        order = np.argsort(box[:, 2])
-        zlo_sorted = box[order, 2]
-        tallest = np.max(box[:, 5] - box[:, 2])
+        order = np.argsort(lo[:, 2])
+        zlo_sorted = lo[order, 2]
+        tallest = np.max(hi[:, 2] - lo[:, 2])
         for n in range(nodes.shape[0]):
             i = nodes[n]
             z = x[i, 2]
@@ -154,105 +141,33 @@ def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axi
             stop = np.searchsorted(zlo_sorted, z + margin, side='right')
             for r in range(first, stop):
                 f = order[r]
-                if box[f, 5] < z - margin or _box_distance2(x, i, box, f) > margin2:
+                if hi[f, 2] < z - margin or _box_distance2(x, i, lo, hi, f) > margin2:
                     continue
                 if _is_excluded(i, triangles[f], nbr_ptr, nbr_idx):
                     continue
                 pn, pt = _append(pn, pt, count, i, f)
                 count += 1
         return pn[:count].copy(), pt[:count].copy()
-    # Uniform grid over the triangles' boxes inflated by the margin.
-    # Cells about a typical face wide. Each node sits in one cell; each face visits every
-    # cell its inflated box overlaps and tests the nodes there (the face's box stays in
-    # registers, the nodes' positions in cache). A pair is found exactly when the node's
-    # cell is among its face's, whatever the cell size.
-    lo = np.empty(3)
-    extent = np.empty(t_count)
-    for f in range(t_count):
-        extent[f] = max(box[f, 3] - box[f, 0], max(box[f, 4] - box[f, 1], box[f, 5] - box[f, 2]))
-    for d in range(3):
-        lo[d] = np.min(box[:, d]) - margin
-    cell = max(2.0 * margin, np.median(extent))
-    span = np.empty(3)
-    for d in range(3):
-        span[d] = np.max(box[:, 3 + d]) + margin - lo[d]
-    # A scene spread far apart (a node flung off by a diverging run) would make the dense
-    # grid huge: cells grow until there are at most a few per face (still exact, only
-    # more nodes per cell).
-    limit = max(4096.0, 8.0 * t_count)
-    while (span[0] / cell + 1.0) * (span[1] / cell + 1.0) * (span[2] / cell + 1.0) > limit:
-        cell *= 1.5
-    dims = np.empty(3, dtype=np.int64)
-    for d in range(3):
-        dims[d] = int(span[d] / cell) + 1
-    n_cells = dims[0] * dims[1] * dims[2]
-    # The nodes by cell (a node outside the grid is farther than the margin from every
-    # face box along some axis: it has no pair).
-    k_count = nodes.shape[0]
-    start = np.zeros(n_cells + 1, dtype=np.int64)
-    node_key = np.empty(k_count, dtype=np.int64)
-    for n in range(k_count):
-        i = nodes[n]
-        key = 0
+    # The faces' boxes grown by the margin hold every node within the margin of them
+    # (faces ascending within a node, as found).
+    points = np.empty((nodes.shape[0], 3))
+    for n in range(nodes.shape[0]):
         for d in range(3):
-            k = int((x[i, d] - lo[d]) / cell)
-            if k < 0 or k >= dims[d]:
-                key = -1
-                break
-            key = key * dims[d] + k
-        node_key[n] = key
-        if key >= 0:
-            start[key + 1] += 1
-    for c in range(n_cells):
-        start[c + 1] += start[c]
-    fill = start[:-1].copy()
-    in_cell = np.empty(start[n_cells], dtype=np.int64)
-    for n in range(k_count):
-        if node_key[n] >= 0:
-            in_cell[fill[node_key[n]]] = n
-            fill[node_key[n]] += 1
-    # Faces in ascending order, each against the nodes of its cells: (node rank, face).
-    c0 = np.empty(3, dtype=np.int64)
-    c1 = np.empty(3, dtype=np.int64)
-    for f in range(t_count):
-        for d in range(3):
-            c0[d] = int((box[f, d] - margin - lo[d]) / cell)
-            c1[d] = min(int((box[f, 3 + d] + margin - lo[d]) / cell), dims[d] - 1)
-        t0 = triangles[f, 0]
-        t1 = triangles[f, 1]
-        t2 = triangles[f, 2]
-        for a in range(c0[0], c1[0] + 1):
-            for b in range(c0[1], c1[1] + 1):
-                for c in range(c0[2], c1[2] + 1):
-                    key = (a * dims[1] + b) * dims[2] + c
-                    for r in range(start[key], start[key + 1]):
-                        n = in_cell[r]
-                        i = nodes[n]
-                        # Written always, kept by the count: whether a face of a node's
-                        # cell is near it is a coin toss, and a branch on it costs more
-                        # than the test (3x the whole broad phase, measured).
-                        if count == pn.shape[0]:
-                            pn, pt = _append(pn, pt, count, n, f)
-                        pn[count] = n
-                        pt[count] = f
-                        # (Its own faces only: see _is_excluded.)
-                        count += ((_box_distance2(x, i, box, f) <= margin2)
-                                  & (i != t0) & (i != t1) & (i != t2))
-    # Grouped by node in the order of ``nodes``, faces ascending within a node (a stable
-    # counting sort of the face-ordered finds).
-    group = np.zeros(k_count + 1, dtype=np.int64)
-    for p in range(count):
-        group[pn[p] + 1] += 1
-    for n in range(k_count):
-        group[n + 1] += group[n]
-    pair_node = np.empty(count, dtype=np.int32)
-    pair_tri = np.empty(count, dtype=np.int32)
-    for p in range(count):
-        slot = group[pn[p]]
-        pair_node[slot] = nodes[pn[p]]
-        pair_tri[slot] = pt[p]
-        group[pn[p]] = slot + 1
-    return pair_node, pair_tri
+            points[n, d] = x[nodes[n], d]
+    found = overlapping_boxes(points, points, lo - margin, hi + margin)
+    pair_node = np.empty(found.shape[0], dtype=np.int32)
+    pair_tri = np.empty(found.shape[0], dtype=np.int32)
+    for p in range(found.shape[0]):
+        i = nodes[found[p, 0]]
+        f = found[p, 1]
+        # Written always, kept by the count: whether a face near a node's cell is within
+        # the margin is a coin toss, and a branch on it costs more than the test.
+        pair_node[count] = i
+        pair_tri[count] = f
+        # (Its own faces only: see _is_excluded.)
+        count += ((_box_distance2(x, i, lo, hi, f) <= margin2)
+                  & (i != triangles[f, 0]) & (i != triangles[f, 1]) & (i != triangles[f, 2]))
+    return pair_node[:count].copy(), pair_tri[:count].copy()
 
 
 @njit(cache=True)

@@ -81,7 +81,11 @@ def _edge_dots(p, q, abx, aby, abz, acx, acy, acz):
 @njit(cache=True)
 def point_triangle_weights(p, a, b, c):
     """Barycentric weights (w_a, w_b, w_c) of the point of triangle abc closest to p
-    (3-vectors [m]; Ericson, Real-Time Collision Detection, 5.1.5)."""
+    (3-vectors [m]; Ericson, Real-Time Collision Detection, 5.1.5).
+
+    The Voronoi regions are tested in Ericson's order (corner a, corner b, edge ab,
+    corner c, edge ac, edge bc, the face): the corner and edge tests read alike because
+    they are the same test for another corner, each on its own dot products."""
     abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
     acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
     d1, d2 = _edge_dots(p, a, abx, aby, abz, acx, acy, acz)

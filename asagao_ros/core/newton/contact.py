@@ -27,6 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ..geometry.grid import element_boxes, overlapping_boxes
 from ..geometry.segment import segment_segment_params
 from ..geometry.triangle import point_triangle_weights
 
@@ -108,179 +109,45 @@ def pair_distance(x, kind, first, second, vertices, edges, triangles):
 
 # ----- broad phase -------------------------------------------------------------------------
 @njit(cache=True)
-def _boxes(x, dx, elements, pad):
-    """Axis-aligned boxes of ``elements`` (node rows) swept from x to x + dx, grown by pad."""
-    n = elements.shape[0]
-    lo = np.empty((n, 3))
-    hi = np.empty((n, 3))
-    for e in range(n):
-        for a in range(3):
-            lo[e, a] = np.inf
-            hi[e, a] = -np.inf
-        for k in range(elements.shape[1]):
-            i = elements[e, k]
-            for a in range(3):
-                p0 = x[i, a]
-                p1 = p0 + dx[i, a]
-                lo[e, a] = min(lo[e, a], p0, p1)
-                hi[e, a] = max(hi[e, a], p0, p1)
-        for a in range(3):
-            lo[e, a] -= pad
-            hi[e, a] += pad
-    return lo, hi
-
-
-@njit(cache=True)
-def _cell_index(value, origin, inv_h, dim):
-    c = int((value - origin) * inv_h)
-    return min(max(c, 0), dim - 1)
-
-
-@njit(cache=True)
-def _bin_boxes(lo, hi, o0, o1, o2, inv_h, d0, d1, d2, start, items, fill):
-    """Count every box into the cells it touches (``start``, while ``fill`` is empty) or
-    place its index there (``items`` at ``fill``)."""
-    for q in range(lo.shape[0]):
-        x0 = _cell_index(lo[q, 0], o0, inv_h, d0)
-        x1 = _cell_index(hi[q, 0], o0, inv_h, d0)
-        y0 = _cell_index(lo[q, 1], o1, inv_h, d1)
-        y1 = _cell_index(hi[q, 1], o1, inv_h, d1)
-        z0 = _cell_index(lo[q, 2], o2, inv_h, d2)
-        z1 = _cell_index(hi[q, 2], o2, inv_h, d2)
-        for cx in range(x0, x1 + 1):
-            for cy in range(y0, y1 + 1):
-                for cz in range(z0, z1 + 1):
-                    c = (cx * d1 + cy) * d2 + cz
-                    if fill.shape[0] == 0:
-                        start[c + 1] += 1
-                    else:
-                        items[fill[c]] = q
-                        fill[c] += 1
-
-
-@njit(cache=True)
-def _grid_pairs(ids_a, lo_a, hi_a, elem_a, skip_a, ids_b, lo_b, hi_b, elem_b, skip_b, out,
-                count):
-    """Pairs (ids_a[p], ids_b[q]) whose boxes overlap and that share no node, by a
-    uniform grid: every b box is binned into the cells it touches, every a box looks in its cells,
-    and a pair is kept only in the cell holding the low corner of the two boxes'
-    intersection, so it is found once. A pair whose a element is in ``skip_a`` and whose
-    b element is in ``skip_b`` with an id <= a's is left out (it is found the other way
-    round where both sides hold it). Each a's pairs come out in ascending b. Scalars, not
-    small arrays, hold the grid and the a box: measured 7x faster on the flower (15
-    against 107 ms for its edge-edge candidates), the same pairs."""
-    na, nb = lo_a.shape[0], lo_b.shape[0]
-    if na == 0 or nb == 0:
-        return count
-    o0 = min(lo_a[:, 0].min(), lo_b[:, 0].min())
-    o1 = min(lo_a[:, 1].min(), lo_b[:, 1].min())
-    o2 = min(lo_a[:, 2].min(), lo_b[:, 2].min())
-    t0 = max(hi_a[:, 0].max(), hi_b[:, 0].max())
-    t1 = max(hi_a[:, 1].max(), hi_b[:, 1].max())
-    t2 = max(hi_a[:, 2].max(), hi_b[:, 2].max())
-    # Cells twice the larger side's mean box extent: a long box spans several cells, most
-    # span one or two (a few point boxes binned for many triangles keep the triangles' scale).
-    h_a = h = 0.0
-    for q in range(nb):
-        h += max(hi_b[q, 0] - lo_b[q, 0], hi_b[q, 1] - lo_b[q, 1], hi_b[q, 2] - lo_b[q, 2])
-    for p in range(na):
-        h_a += max(hi_a[p, 0] - lo_a[p, 0], hi_a[p, 1] - lo_a[p, 1], hi_a[p, 2] - lo_a[p, 2])
-    h = max(2.0 * max(h / nb, h_a / na), 1e-12)
-    # A far-flung node makes the scene huge: grow the cells until there are few of them.
-    while True:
-        d0 = int((t0 - o0) / h) + 1
-        d1 = int((t1 - o1) / h) + 1
-        d2 = int((t2 - o2) / h) + 1
-        if d0 * d1 * d2 <= 8 * (na + nb) + 64:
-            break
-        h *= 2.0
-    inv_h = 1.0 / h
-    cells = d0 * d1 * d2
-    start = np.zeros(cells + 1, np.int64)
-    none = np.zeros(0, np.int64)
-    _bin_boxes(lo_b, hi_b, o0, o1, o2, inv_h, d0, d1, d2, start, none, none)
-    for c in range(cells):
-        start[c + 1] += start[c]
-    items = np.empty(start[cells], np.int64)
-    _bin_boxes(lo_b, hi_b, o0, o1, o2, inv_h, d0, d1, d2, start, items, start[:-1].copy())
-    # Each cell's boxes copied out in cell order, so the hot loop reads memory in sequence
-    # rather than gathering rows of lo_b and hi_b.
-    packed = np.empty((items.shape[0], 6))
-    for k in range(items.shape[0]):
-        q = items[k]
-        for m in range(3):
-            packed[k, m] = lo_b[q, m]
-            packed[k, 3 + m] = hi_b[q, m]
+def _unshared_pairs(found, ids_a, elem_a, skip_a, ids_b, elem_b, skip_b):
+    """The overlapping boxes ``found`` [k, 2] (rows of ids_a, ids_b) as element pairs
+    (ids_a[p], ids_b[q]) int32 that share no node, in their order. A pair whose a element
+    is in ``skip_a`` and whose b element is in ``skip_b`` with an id <= a's is left out
+    (it is found the other way round where both sides hold it)."""
+    out = np.empty((found.shape[0], 2), np.int32)
     ka = elem_a.shape[1]
     kb = elem_b.shape[1]
-    for p in range(na):
-        la0, la1, la2 = lo_a[p, 0], lo_a[p, 1], lo_a[p, 2]
-        ha0, ha1, ha2 = hi_a[p, 0], hi_a[p, 1], hi_a[p, 2]
-        x0 = _cell_index(la0, o0, inv_h, d0)
-        x1 = _cell_index(ha0, o0, inv_h, d0)
-        y0 = _cell_index(la1, o1, inv_h, d1)
-        y1 = _cell_index(ha1, o1, inv_h, d1)
-        z0 = _cell_index(la2, o2, inv_h, d2)
-        z1 = _cell_index(ha2, o2, inv_h, d2)
-        a = ids_a[p]
-        first = count
-        for cx in range(x0, x1 + 1):
-            for cy in range(y0, y1 + 1):
-                for cz in range(z0, z1 + 1):
-                    c = (cx * d1 + cy) * d2 + cz
-                    for k in range(start[c], start[c + 1]):
-                        lb0, lb1, lb2 = packed[k, 0], packed[k, 1], packed[k, 2]
-                        # One branch, not six: most boxes in a cell miss a's on some axis.
-                        if not ((la0 <= packed[k, 3]) & (lb0 <= ha0) & (la1 <= packed[k, 4])
-                                & (lb1 <= ha1) & (la2 <= packed[k, 5]) & (lb2 <= ha2)):
-                            continue
-                        if (_cell_index(max(la0, lb0), o0, inv_h, d0) != cx
-                                or _cell_index(max(la1, lb1), o1, inv_h, d1) != cy
-                                or _cell_index(max(la2, lb2), o2, inv_h, d2) != cz):
-                            continue
-                        b = ids_b[items[k]]
-                        if skip_a[a] and skip_b[b] and b <= a:
-                            continue
-                        shared = False
-                        for u in range(ka):
-                            for v in range(kb):
-                                shared = shared or elem_a[a, u] == elem_b[b, v]
-                        if shared:
-                            continue
-                        if count < out.shape[0]:
-                            out[count, 0] = a
-                            out[count, 1] = b
-                        count += 1
-        # a's pairs by b (insertion sort: a few dozen at most): the list's order is then
-        # a function of the pair set alone, not of the grid, the skin or x, so the
-        # barrier's sums and the solver's path do not depend on the broad phase.
-        if count <= out.shape[0]:
-            for k in range(first + 1, count):
-                b = out[k, 1]
-                m = k - 1
-                while m >= first and out[m, 1] > b:
-                    out[m + 1, 1] = out[m, 1]
-                    m -= 1
-                out[m + 1, 1] = b
-    return count
+    count = 0
+    for r in range(found.shape[0]):
+        a = ids_a[found[r, 0]]
+        b = ids_b[found[r, 1]]
+        if skip_a[a] and skip_b[b] and b <= a:
+            continue
+        shared = False
+        for u in range(ka):
+            for v in range(kb):
+                shared = shared or elem_a[a, u] == elem_b[b, v]
+        if shared:
+            continue
+        out[count, 0] = a
+        out[count, 1] = b
+        count += 1
+    return out[:count]
 
 
 def _pairs(x, dx, pad, elem_a, ids_a, elem_b, ids_b, skip_a=None, skip_b=None):
-    """:func:`_grid_pairs` of the elements ``ids_a`` of elem_a and ``ids_b`` of elem_b,
-    boxes swept from x along dx and grown by pad [m]; no pair skipped unless both masks
-    are given."""
+    """Pairs (a, b) [k, 2] int32 of the elements ``ids_a`` of elem_a and ``ids_b`` of
+    elem_b (both ascending) whose boxes, swept from x along dx and grown by pad [m],
+    overlap and that share no node (:func:`.geometry.grid.overlapping_boxes`), by a
+    ascending, then b; no pair skipped unless both masks are given (see
+    :func:`_unshared_pairs`)."""
     if skip_a is None:
         skip_a = np.zeros(elem_a.shape[0], np.bool_)
         skip_b = np.zeros(elem_b.shape[0], np.bool_)
-    lo_a, hi_a = _boxes(x, dx, elem_a[ids_a], pad)
-    lo_b, hi_b = _boxes(x, dx, elem_b[ids_b], pad)
-    out = np.empty((65536, 2), np.int32)
-    args = (ids_a, lo_a, hi_a, elem_a, skip_a, ids_b, lo_b, hi_b, elem_b, skip_b)
-    count = _grid_pairs(*args, out, 0)
-    if count > out.shape[0]:
-        out = np.empty((count, 2), np.int32)
-        _grid_pairs(*args, out, 0)
-    return out[:count]
+    lo_a, hi_a = element_boxes(x, elem_a[ids_a], pad, dx)
+    lo_b, hi_b = element_boxes(x, elem_b[ids_b], pad, dx)
+    found = overlapping_boxes(lo_a, hi_a, lo_b, hi_b)
+    return _unshared_pairs(found, ids_a, elem_a, skip_a, ids_b, elem_b, skip_b)
 
 
 def candidate_pairs(x, dx, mesh, free_mask, d_hat):
