@@ -75,3 +75,23 @@ def test_the_core_imports_no_ros():
                 [node.module or ''] if isinstance(node, ast.ImportFrom) else []
             for name in names:
                 assert name.split('.')[0] not in ROS_MODULES, (path.name, name)
+
+
+def _core_imports(path):
+    """The core rooms (``dynamics``, ``geometry``, ...) a core module imports from."""
+    tree = ast.parse(path.read_text(encoding='utf-8'))
+    rooms = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level >= 2 and node.module:
+            rooms.add(node.module.split('.')[0])
+    return rooms
+
+
+def test_the_audit_and_the_geometry_import_nothing_of_the_solvers():
+    """The audit is the solvers' independent oracle: it shares only the floating-point
+    geometry, and that geometry depends on no other room of the core."""
+    core = PACKAGE / 'core'
+    for path in sorted((core / 'audit').glob('*.py')):
+        assert _core_imports(path) <= {'geometry', 'scene'}, path.name
+    for path in sorted((core / 'geometry').glob('*.py')):
+        assert _core_imports(path) == set(), path.name

@@ -26,7 +26,7 @@ def _stiffness_times(x, spring_i, spring_j, spring_k, spring_rest, free_mask, ve
     for s in range(spring_i.shape[0]):
         i = spring_i[s]
         j = spring_j[s]
-        # n points from j to i; k [n n^T + t (I - n n^T)] is even in n, bit for bit.
+        # n = (x_i - x_j) / l: k [n n^T + t (I - n n^T)] r is even in n, bit for bit.
         dx, dy, dz, length = spring_vector(x, i, j)
         if length <= 0.0:
             continue

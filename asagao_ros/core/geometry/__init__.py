@@ -8,6 +8,7 @@ audit both need.
 - :mod:`.tets`     the signed volume of a tetrahedron, its gradient, and the split of a
   hexahedral cell into six tetrahedra (:data:`.tets.CELL_TETS`)
 - :mod:`.grid`     the uniform-grid broad phase: pairs of overlapping axis-aligned boxes
+- :mod:`.vector`   rows of [n, 3] arrays as 3-vectors (a force's scatter)
 
 Floating point only: the audit's exact predicates (:mod:`..audit.predicates`) are a
 deliberate second opinion and stay there. Imports nothing else of the core.
