@@ -15,6 +15,8 @@ Boxes are ``lo``, ``hi`` [n, 3] float64 (m). Pairs come out as rows (p, q) of in
 ascending within each p: a function of the boxes alone, so the users' sums and their
 order do not depend on the grid.
 """
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -57,10 +59,23 @@ def cell_index(value, origin, inv_h, dim):
     return min(max(c, 0), dim - 1)
 
 
+class Grid(NamedTuple):
+    """A uniform grid: its low corner ``o0``, ``o1``, ``o2`` [m], the inverse of its cell
+    size ``inv_h`` [1/m] and its cell counts ``d0``, ``d1``, ``d2`` along x, y, z."""
+    o0: float
+    o1: float
+    o2: float
+    inv_h: float
+    d0: int
+    d1: int
+    d2: int
+
+
 @njit(cache=True)
-def _bin_boxes(lo, hi, o0, o1, o2, inv_h, d0, d1, d2, start, items, fill):
-    """Count every box into the cells it touches (``start``, while ``fill`` is empty) or
-    place its index there (``items`` at ``fill``)."""
+def _bin_boxes(lo, hi, grid, start, items, fill):
+    """Count every box into the cells of ``grid`` it touches (``start``, while ``fill`` is
+    empty) or place its index there (``items`` at ``fill``)."""
+    o0, o1, o2, inv_h, d0, d1, d2 = grid
     for q in range(lo.shape[0]):
         x0 = cell_index(lo[q, 0], o0, inv_h, d0)
         x1 = cell_index(hi[q, 0], o0, inv_h, d0)
@@ -127,14 +142,15 @@ def overlapping_boxes(lo_a, hi_a, lo_b, hi_b):
             break
         h *= 2.0
     inv_h = 1.0 / h
+    grid = Grid(o0, o1, o2, inv_h, d0, d1, d2)
     cells = d0 * d1 * d2
     start = np.zeros(cells + 1, np.int64)
     none = np.zeros(0, np.int64)
-    _bin_boxes(lo_b, hi_b, o0, o1, o2, inv_h, d0, d1, d2, start, none, none)
+    _bin_boxes(lo_b, hi_b, grid, start, none, none)
     for c in range(cells):
         start[c + 1] += start[c]
     items = np.empty(start[cells], np.int64)
-    _bin_boxes(lo_b, hi_b, o0, o1, o2, inv_h, d0, d1, d2, start, items, start[:-1].copy())
+    _bin_boxes(lo_b, hi_b, grid, start, items, start[:-1].copy())
     # Each cell's boxes copied out in cell order, so the hot loop reads memory in sequence
     # rather than gathering rows of lo_b and hi_b.
     packed = np.empty((items.shape[0], 6))
