@@ -131,6 +131,8 @@ def build_candidate_pairs(x, nodes, triangles, nbr_ptr, nbr_idx, margin, use_axi
     if t_count == 0 or nodes.shape[0] == 0:
         return pn[:0].copy(), pt[:0].copy()
     if use_axis_window:
+        # Not the shared grid: the paper's own cut (2.5), whose pairs come in z order
+        # within a node, and that order is the paper preset's round-off.
         order = np.argsort(lo[:, 2])
         zlo_sorted = lo[order, 2]
         tallest = np.max(hi[:, 2] - lo[:, 2])
