@@ -53,7 +53,7 @@ CORE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'core')
 # The physics a dynamics fade depends on (not the Newton solver, not the node):
 # what a reference fade (bench/reference.py) is keyed on.
 # Paths relative to asagao_ros/core; a folder stands for every file in it.
-PHYSICS_SOURCES = ('scene/', 'dynamics/', 'simulation.py')
+PHYSICS_SOURCES = ('scene/', 'geometry/', 'dynamics/', 'model.py', 'simulation.py')
 # Core files no fade of a sweep runs (the live node's pacing, the warm-up, the garden, the
 # shape descriptors read off stored positions afterwards): left out of the core digest, so
 # an edit there keeps every cached fade.
@@ -302,8 +302,8 @@ def _where():
 
 def default_cache_dir():
     """$ASAGAO_SWEEP_CACHE, else ``sweep/`` in the package's cache folder
-    (:func:`asagao_ros.core.scene.model.bloom_cache_dir`)."""
-    from asagao_ros.core.scene.model import bloom_cache_dir
+    (:func:`asagao_ros.core.model.bloom_cache_dir`)."""
+    from asagao_ros.core.model import bloom_cache_dir
     return os.environ.get('ASAGAO_SWEEP_CACHE') or os.path.join(bloom_cache_dir(), 'sweep')
 
 

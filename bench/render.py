@@ -73,7 +73,7 @@ def audit_file(path, overrides=None):
     from asagao_ros import render
     from asagao_ros.core import audit
     from asagao_ros.core import parameters as table
-    from asagao_ros.core.scene.model import build_model
+    from asagao_ros.core.model import build_model
     from asagao_ros.recording import read_messages
     values = render.parameter_values(overrides)
     topology = build_model(table.config_from_values(values)).topology

@@ -9,7 +9,7 @@ from asagao_ros.core import SimConfig, Simulation
 from asagao_ros.core.scene import topology as topo
 from asagao_ros.core.dynamics.integrator import integrate, integrator_coefficients
 from asagao_ros.core.scene.springs import spring_forces
-from asagao_ros.core.scene.model import build_model, check_run, tau_bound_s
+from asagao_ros.core.model import build_model, check_run, tau_bound_s
 from asagao_ros.core.simulation import step
 from asagao_ros.core.scene.state import initial_state
 from asagao_ros.core.scene.wilt import WiltSchedule, paper_contraction

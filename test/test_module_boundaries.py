@@ -77,21 +77,58 @@ def test_the_core_imports_no_ros():
                 assert name.split('.')[0] not in ROS_MODULES, (path.name, name)
 
 
+# What each room of the core may import of the others: the shared geometry and linear
+# algebra beneath everything, the scene above them (of the rest it reads only the
+# parameter table, for which keys are fixed at start), each solver over the scene, the
+# audit apart. The Model (core/model.py) ties the scene to the solvers' set-up.
+ROOMS_MAY_IMPORT = {
+    'geometry': set(),
+    'linalg': set(),
+    'scene': {'geometry', 'parameters'},
+    'dynamics': {'scene', 'geometry'},
+    'newton': {'scene', 'geometry', 'linalg'},
+    'audit': {'scene', 'geometry'},
+}
+
+
 def _core_imports(path):
-    """The core rooms (``dynamics``, ``geometry``, ...) a core module imports from."""
-    tree = ast.parse(path.read_text(encoding='utf-8'))
-    rooms = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and node.level >= 2 and node.module:
-            rooms.add(node.module.split('.')[0])
-    return rooms
-
-
-def test_the_audit_and_the_geometry_import_nothing_of_the_solvers():
-    """The audit is the solvers' independent oracle: it shares only the floating-point
-    geometry, and that geometry depends on no other room of the core."""
+    """The parts of the core (a room such as ``geometry``, or a top-level module such as
+    ``parameters``) that the core module at ``path`` imports from, its own room left out."""
     core = PACKAGE / 'core'
-    for path in sorted((core / 'audit').glob('*.py')):
-        assert _core_imports(path) <= {'geometry', 'scene'}, path.name
-    for path in sorted((core / 'geometry').glob('*.py')):
-        assert _core_imports(path) == set(), path.name
+    here = path.relative_to(core).parts[:-1]    # the module's package below core
+    tree = ast.parse(path.read_text(encoding='utf-8'))
+    parts = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = list(here)[:len(here) - (node.level - 1)] if node.level > 1 else list(here)
+                if node.level - 1 > len(here):
+                    continue    # above the core
+                target = base + (node.module.split('.') if node.module else [])
+                names = [target + [a.name] for a in node.names] if not target else [target]
+            elif (node.module or '').startswith('asagao_ros.core.'):
+                names = [node.module.split('.')[2:]]
+            else:
+                continue
+        elif isinstance(node, ast.Import):
+            names = [a.name.split('.')[2:] for a in node.names
+                     if a.name.startswith('asagao_ros.core.')]
+        else:
+            continue
+        for name in names:
+            if name and (not here or name[0] != here[0]):
+                parts.add(name[0])
+    return parts
+
+
+def test_each_room_of_the_core_imports_only_the_rooms_beneath_it():
+    """The layout is the architecture: the scene imports no solver, the geometry and the
+    linear algebra no other room, each solver only the scene and what it computes with, and
+    the audit (the solvers' independent oracle) only the scene and the floating-point
+    geometry."""
+    core = PACKAGE / 'core'
+    for room, allowed in ROOMS_MAY_IMPORT.items():
+        files = sorted((core / room).glob('*.py'))
+        assert files, room
+        for path in files:
+            assert _core_imports(path) <= allowed, (room, path.name, _core_imports(path))

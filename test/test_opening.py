@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from asagao_ros.core.newton import solver as newton
-from asagao_ros.core.scene.model import newton_options
+from asagao_ros.core.model import newton_options
 from asagao_ros.core.scene.opening import opening_progress
 from asagao_ros.core.simulation import SimConfig, Simulation
 

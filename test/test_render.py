@@ -101,7 +101,7 @@ def _crossings_per_frame(path, overrides=None):
     from asagao_ros import frames
     from asagao_ros.core import audit
     from asagao_ros.core import parameters as table
-    from asagao_ros.core.scene.model import build_model
+    from asagao_ros.core.model import build_model
     values = render.parameter_values(overrides)
     topology = build_model(table.config_from_values(values)).topology
     triangles = topology.triangles

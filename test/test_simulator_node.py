@@ -339,7 +339,7 @@ def test_a_gamma_set_is_checked_once_and_applied_once(harness, monkeypatch):
     validates the configuration once (on the executor, before the answer) and the
     stepper applies it once, without checking it again."""
     from asagao_ros.core import simulation
-    from asagao_ros.core.scene import model
+    from asagao_ros.core import model
     sim, client = harness(**PILLAR_FAST)
     checks, applies = [], []
     check_config = model.check_config

@@ -43,7 +43,7 @@ from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
 from asagao_ros.core import parameters as table
-from asagao_ros.core.scene import model as model_module
+from asagao_ros.core import model as model_module
 from asagao_ros.core.simulation import SimConfig, Simulation
 
 # Subprocesses, whole fades or sweeps: out of `make test-fast`.

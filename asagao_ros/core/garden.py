@@ -3,7 +3,7 @@
 Every flower is its own :class:`~asagao_ros.core.simulation.Simulation` with its own
 :class:`~asagao_ros.core.scene.state.State` (positions, velocities, rest lengths, wilt schedule,
 collision lists), so it can fade with its own gammas and be published as its own Marker
-(``marker_id(k)``). What does not change is one :class:`~asagao_ros.core.scene.model.Model`,
+(``marker_id(k)``). What does not change is one :class:`~asagao_ros.core.model.Model`,
 built once and shared by all of them (topology, spring tables, the bent pillar, the
 assembled flower settled under gravity, the tau bound). Each flower's positions are in
 its own frame (base at the origin, axis +z); ``world_positions(k)`` adds the base position.
@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from .scene.model import build_model
+from .model import build_model
 from .simulation import SimConfig, Simulation
 
 

@@ -39,7 +39,7 @@ STARTUP, RESET, LIVE = 'startup', 'reset', 'live'
 # Largest short step a user may ask for [s]: the paper's tau = 1 ms. With the paper's
 # constants in SI units that is above the fade's stability bound (about 0.54 ms for the
 # default flower); the core computes the bound and, where the paper's short steps run the
-# fade (solver dynamics), refuses a larger tau with its reason (.scene.model.check_run).
+# fade (solver dynamics), refuses a larger tau with its reason (.model.check_run).
 TAU_LIMIT_S = 1e-3
 
 _CFG = SimConfig()
@@ -337,7 +337,7 @@ def check_config(cfg):
     """The one check of a configuration's values: raise ValueError naming the first
     field outside its row's range or choices (the table is the only home of a range),
     or the first broken rule between two fields. What a value does to the paper's short
-    steps on a built scene is :func:`.scene.model.check_run`'s."""
+    steps on a built scene is :func:`.model.check_run`'s."""
     for spec in CONFIG_SPECS:
         reason = check_value(spec, getattr(cfg, spec.name))
         if reason:

@@ -25,7 +25,7 @@ from .parameters import LIVE, PARAMETERS_BY_NAME
 from .scene.config import COLLISION_SCOPES, PART_OF, SOLVERS, SimConfig  # noqa: F401 (warmup)
 from .dynamics.collision import build_candidate_pairs, contact_forces
 from .scene.springs import spring_energy, spring_forces
-from .scene.model import build_model, check_run, newton_options, relax_short_steps, tau_bound_s
+from .model import build_model, check_run, newton_options, relax_short_steps, tau_bound_s
 from .scene.opening import opening_colour_level, opening_progress
 from .audit.penetration import count_embedded_nodes
 from .dynamics.relaxation import (STAT_BASE_CONTACTS, STAT_CONTACTS, STAT_CROSSINGS,

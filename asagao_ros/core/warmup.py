@@ -27,7 +27,7 @@ from .newton import solver as newton
 from . import parameters
 from .descriptors import describe
 from .player import Player
-from .scene.model import bloom_cache_key, build_model
+from .model import bloom_cache_key, build_model
 from .simulation import SOLVERS, SimConfig, Simulation
 
 # A tiny scene of each kind: D = 4 sections, one membrane column. The kernels' argument

@@ -16,6 +16,7 @@ from .collision import (any_crossing, build_candidate_pairs, clamp_to_base_plane
                         contact_forces, count_crossings, near_pairs, pair_distance_bounds,
                         resolve_contacts)
 from .integrator import integrate
+from ..scene.config import SCOPE_NONE, SCOPE_TIPS_FIRST
 from ..scene.springs import spring_forces
 
 # How much farther [m] than a node has moved since the list build its near pairs reach:
@@ -30,8 +31,6 @@ STAT_STEPS, STAT_SETTLED, STAT_CONTACTS, STAT_CROSSINGS, STAT_REBUILDS, STAT_LAS
     STAT_BASE_CONTACTS = range(7)
 STAT_SIZE = 7
 
-# Collision scopes (paper 2.5 or not).
-SCOPE_NONE, SCOPE_TIPS_FIRST, SCOPE_ALL = 0, 1, 2
 
 
 class Springs(NamedTuple):

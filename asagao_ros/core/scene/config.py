@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import topology as topo
-from ..dynamics.relaxation import SCOPE_ALL, SCOPE_NONE, SCOPE_TIPS_FIRST
 
 SCENES = ('pillar', 'flower')
 # How a long step reaches rest: Newton on springs, gravity, contact barrier and cell
@@ -32,6 +31,8 @@ SOLVERS = ('dynamics', 'newton')
 # The solvers that fade by the paper's short steps: only their tau has the fade's
 # stability bound (:func:`.model.check_run`).
 SHORT_STEP_SOLVERS = ('dynamics',)
+# Which nodes the paper's node-face collision tests, as the codes its kernels read.
+SCOPE_NONE, SCOPE_TIPS_FIRST, SCOPE_ALL = 0, 1, 2
 COLLISION_SCOPES = {'none': SCOPE_NONE, 'tips_first': SCOPE_TIPS_FIRST, 'all': SCOPE_ALL}
 
 

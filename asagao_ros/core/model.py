@@ -20,20 +20,19 @@ from functools import cached_property
 
 import numpy as np
 
-from .. import audit
-from ..newton import solver as newton
-from . import topology as topo
-from .bloom import (assemble_flower, bloom_rest_factors, place_radially,
+from . import audit
+from .newton import solver as newton
+from .scene import topology as topo
+from .scene.bloom import (assemble_flower, bloom_rest_factors, place_radially,
                     upright_pillar_positions)
-from ..dynamics.collision import interior_cross_sections
-from ..geometry.tets import CELL_TETS
-from .config import SHORT_STEP_SOLVERS, spring_constants
-from ..parameters import check_config
-from ..dynamics.integrator import integrator_coefficients
-from ..dynamics.relaxation import (SCOPE_NONE, Collision, Nodes, Springs, Workspace,
-                                   relax)
-from ..dynamics.stability import largest_stiffness_eigenvalue, stable_tau
-from .variation import rest_length_factors
+from .dynamics.collision import interior_cross_sections
+from .geometry.tets import CELL_TETS
+from .scene.config import SCOPE_NONE, SHORT_STEP_SOLVERS, spring_constants
+from .parameters import check_config
+from .dynamics.integrator import integrator_coefficients
+from .dynamics.relaxation import Collision, Nodes, Springs, Workspace, relax
+from .dynamics.stability import largest_stiffness_eigenvalue, stable_tau
+from .scene.variation import rest_length_factors
 
 # The bent pillar of the bloom is relaxed far tighter than a fade's delta_x: the
 # integrator creeps along the pillar's slow bending mode, and stopping at 1e-6 m per step
