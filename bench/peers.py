@@ -7,7 +7,8 @@ exponential update of its free nodes (no collision), on the whole flower 1 h int
 Implementations, run interleaved in one process, each timed as the median over
 ``--rounds`` rounds of ``--steps`` steps:
 
-* ``numba``: the core's kernels (``kernels.spring_forces`` + ``kernels.integrate``);
+* ``numba``: the core's kernels (``scene.springs.spring_forces`` and
+  ``dynamics.integrator.integrate``);
 * ``numpy``: the same arithmetic in plain NumPy (gathers, ``np.add.at`` scatters);
 * ``warp``: NVIDIA Warp's CPU backend (``warp-lang``, a bench-only extra: ``make
   bench-peers`` installs the pinned version), one kernel over the springs with atomic

@@ -84,9 +84,9 @@ def _drop_stale_numba_cache(here=None):
     dynamics/relaxation.py's cached loop would still run the old collision code. So every cache
     folder of every source folder of the package (:func:`_numba_cache_dirs`) carries a
     stamp, the digest of all the package's sources; where it differs from the sources on
-    disk, that folder's ``.nbi``/``.nbc`` files are removed and the stamp renewed. The folder Numba will write to (the first
-    writable one) gets its stamp even before it holds a cache, so the cache it then
-    receives is not taken for stale at the next start.
+    disk, that folder's ``.nbi``/``.nbc`` files are removed and the stamp renewed. The
+    folder Numba will write to (the first writable one) gets its stamp even before it
+    holds a cache, so the cache it then receives is not taken for stale at the next start.
     """
     here = _os.path.dirname(_os.path.abspath(__file__)) if here is None else here
     digest = _sources_digest(here)

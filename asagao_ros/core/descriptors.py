@@ -33,7 +33,7 @@ Each descriptor is a function of its own; :func:`describe` gathers them for a
   are interchangeable): :func:`.audit.pillar_curls_deg`, the same definition as the
   atlas, fig9 and the benches, positive when the tip rolls toward the axis.
 * ``energy_j`` [J]: total energy, the springs' elastic energy at the state's rest lengths
-  (:func:`.kernels.spring_energy`) plus gravity's, sum m g z (z = 0 at the base), as
+  (:func:`.scene.springs.spring_energy`) plus gravity's, sum m g z (z = 0 at the base), as
   :meth:`.simulation.Simulation.energy`. ``None`` when only positions are given and no
   rest lengths.
 

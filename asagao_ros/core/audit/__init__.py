@@ -22,8 +22,10 @@ geometry forces:
 
 Positions ``x`` are [node_count, 3] float64 in metres throughout.
 """
-from .crossings import self_intersections, self_intersection_pairs, surface_edges, weld_points  # noqa: F401
-from .cells import CELL_TETS, cell_tet_volumes, cell_tet_signs, inverted_cells, negative_volume_cells  # noqa: F401
+from .crossings import (self_intersections, self_intersection_pairs,  # noqa: F401
+                        surface_edges, weld_points)
+from .cells import (CELL_TETS, cell_tet_volumes, cell_tet_signs,  # noqa: F401
+                    inverted_cells, negative_volume_cells)
 from .curls import pillar_curls_deg  # noqa: F401
 from .predicates import orient3d  # noqa: F401
 from .penetration import count_embedded_nodes  # noqa: F401

@@ -25,8 +25,10 @@ def _tet_orientations(x, cells, tets):
     sign = np.empty((n, tets.shape[0]), dtype=np.int8)
     for c in range(n):
         for t in range(tets.shape[0]):
-            sign[c, t] = orient3d_tuples(row_tuple(x, cells[c, tets[t, 0]]), row_tuple(x, cells[c, tets[t, 1]]),
-                              row_tuple(x, cells[c, tets[t, 2]]), row_tuple(x, cells[c, tets[t, 3]]))
+            n0, n1 = cells[c, tets[t, 0]], cells[c, tets[t, 1]]
+            n2, n3 = cells[c, tets[t, 2]], cells[c, tets[t, 3]]
+            sign[c, t] = orient3d_tuples(row_tuple(x, n0), row_tuple(x, n1), row_tuple(x, n2),
+                                         row_tuple(x, n3))
     return sign
 
 

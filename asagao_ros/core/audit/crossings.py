@@ -157,8 +157,8 @@ def _brute_crossings(x, edges, triangles, edge_hit, tri_hit, pairs):
             c = triangles[f, 2]
             if p == a or p == b or p == c or q == a or q == b or q == c:
                 continue
-            if _segment_crosses_triangle(row_tuple(x, p), row_tuple(x, q), row_tuple(x, a), row_tuple(x, b),
-                                         row_tuple(x, c)):
+            if _segment_crosses_triangle(row_tuple(x, p), row_tuple(x, q), row_tuple(x, a),
+                                         row_tuple(x, b), row_tuple(x, c)):
                 count = _record(e, f, edge_hit, tri_hit, pairs, count)
     return count
 

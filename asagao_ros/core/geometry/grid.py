@@ -169,6 +169,9 @@ def overlapping_boxes(lo_a, hi_a, lo_b, hi_b):
         y1 = cell_index(ha1, o1, inv_h, d1)
         z0 = cell_index(la2, o2, inv_h, d2)
         z1 = cell_index(ha2, o2, inv_h, d2)
+        # A box in one cell (a point, most short edges) finds each pair once, there, and
+        # in q order (a cell holds its boxes by q): no ownership test, no sort.
+        single = x0 == x1 and y0 == y1 and z0 == z1
         first = count
         for cx in range(x0, x1 + 1):
             for cy in range(y0, y1 + 1):
@@ -180,7 +183,8 @@ def overlapping_boxes(lo_a, hi_a, lo_b, hi_b):
                         if not ((la0 <= packed[k, 3]) & (lb0 <= ha0) & (la1 <= packed[k, 4])
                                 & (lb1 <= ha1) & (la2 <= packed[k, 5]) & (lb2 <= ha2)):
                             continue
-                        if (cell_index(max(la0, lb0), o0, inv_h, d0) != cx
+                        if not single and (
+                                cell_index(max(la0, lb0), o0, inv_h, d0) != cx
                                 or cell_index(max(la1, lb1), o1, inv_h, d1) != cy
                                 or cell_index(max(la2, lb2), o2, inv_h, d2) != cz):
                             continue
@@ -189,9 +193,9 @@ def overlapping_boxes(lo_a, hi_a, lo_b, hi_b):
                         out[count, 0] = p
                         out[count, 1] = items[k]
                         count += 1
-        # p's pairs by q (insertion sort: a few dozen at most, already in order for a
-        # box in one cell): the order is then a function of the boxes alone.
-        for k in range(first + 1, count):
+        # p's pairs by q (insertion sort: a few dozen at most): the order is then a
+        # function of the boxes alone.
+        for k in range(first + 1, count if not single else first):
             q = out[k, 1]
             m = k - 1
             while m >= first and out[m, 1] > q:

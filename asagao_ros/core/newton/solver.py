@@ -19,22 +19,19 @@ over the free nodes' positions. This module finds it by Newton's method:
   failing that, the springs are projected too (a compressed spring's transverse
   curvature k (1 - L0/l) < 0 clamped to 0) and the shift grows 10x until the factor
   exists (a refused factor's bad pivot proves some of those shifts too small; they are
-  skipped, not tried: ``INDEFINITE_MARGIN``). mu also grows where the line search had to cut a step (a soft bending mode
-  thrown up an energy wall). Projecting every spring from the start (the usual recipe)
-  was measured here to drop the curvature that makes Newton quadratic: 0.8 convergence
-  rate per iteration on the curling pillar against a few iterations to 1e-10 N
-  unprojected. Projecting them only as the last rung, instead of shifting the barrier-
-  projected matrix up to 1e6 N/m, was measured on the flower's 5 h fade (one BLAS
-  thread): 417 Newton iterations against 912, the 1.5 h long step 36 against 359 (its
-  shifts of 1-10 N/m, above the membranes' 3 N/m, had damped every step to ~0.03 mm).
+  skipped, not tried: ``INDEFINITE_MARGIN``). mu also grows where the line search had
+  to cut a step (a soft bending mode thrown up an energy wall). Why this ladder:
+  projecting every spring from the start (the usual recipe) drops the curvature that
+  makes Newton quadratic (linear convergence on the curling pillar), and shifting the
+  barrier-projected matrix instead of projecting the springs damps every step (shifts
+  above the membranes' 3 N/m); msg_docs/journal.md has the measurements.
 - Linear solve: the free nodes are numbered by reverse Cuthill-McKee, which puts every
   spring and cell in a narrow band, factored by LAPACK's banded Cholesky. Contacts that
   join nodes far apart in that order (a petal curled onto itself) widen the band of a
   small system (a pillar); a larger one (the flower) is then factored as a sparse matrix
   of 3 x 3 node blocks in a fill-reducing order (:mod:`.block_cholesky`: L D L^T, which
-  stops at the first pivot block that is not definite). Measured on the flower's
-  contact states against SuperLU (scalar, symmetric mode), which it replaced: 4-10 ms
-  against 28-37 ms a factorization, the same solutions to 1e-10.
+  stops at the first pivot block that is not definite; several times faster than
+  SuperLU's scalar factor on the flower's contact states, the same solutions to 1e-10).
 - Line search: the step is cut by continuous collision detection (no iterate ever
   crosses), then halved until the energy decreases (Armijo); a tet whose volume would
   change sign has infinite energy, so no iterate inverts a cell either. Where a full
@@ -43,10 +40,8 @@ over the free nodes' positions. This module finds it by Newton's method:
   definite (a refused factorization: shifted or projected), the model is known to be too
   stiff along the step, so the step is doubled while E keeps falling (Armijo) and CCD
   allows, up to the move cap (:func:`_expanded_step`), while the largest net force is
-  above ``EXPAND_ABOVE_N``. Measured over ten whole-flower fades (gamma_i 0.5 to 0.95):
-  7,140 Newton iterations against 9,178 without, 1.24x in all, where the flower snaps
-  through (a shifted matrix's step grew ~1.1x an iteration for 30 in a row) or rolls on
-  a projected one.
+  above ``EXPAND_ABOVE_N``: it saves iterations where the flower snaps through or rolls
+  on a shifted or projected matrix (msg_docs/journal.md).
 - Stop: once the largest net force on a free node is below ``residual_tolerance_n``;
   or, stalled (at round-off), after ``STALL_STEPS`` accepted steps in a row that did not
   lower the energy at all; or at the iteration cap.
@@ -91,9 +86,9 @@ HESSIAN_ROUNDOFF = 1e-10
 # factorization would have failed.
 INDEFINITE_MARGIN = 0.5
 # The largest shift [N/m] tried on the exact Hessian before the barrier blocks are
-# projected, and on that before the springs are: a third of the membrane springs' 3 N/m, so the soft modes keep their
-# curvature. Measured on the flower's first long step: 59 iterations, against 166 when
-# an indefinite exact matrix went straight to projection (linear convergence there).
+# projected, and on that before the springs are: a third of the membrane springs' 3 N/m,
+# so the soft modes keep their curvature (an indefinite exact matrix sent straight to
+# projection converges linearly on the flower's first long step).
 MU_SOFT_MAX = 1.0
 # A full step on a refused factor is doubled (:func:`_expanded_step`) only while the
 # largest net force is above this [N]: far from rest (where the flower snaps through or
