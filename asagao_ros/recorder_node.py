@@ -203,10 +203,7 @@ def main(args=None):
                 print(f'asagao_recorder: error: {err}', file=sys.stderr)
                 code = code or 1
         # The MCAP is closed: the ROS teardown may be cut short.
-        with shutdown.deadline('asagao_recorder', exit_code=code):
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
+        shutdown.end_node('asagao_recorder', node, exit_code=code)
     return code
 
 

@@ -46,3 +46,13 @@ def deadline(prog, exit_code=0, timeout_s=TEARDOWN_TIMEOUT_S):
         yield
     finally:
         finished.set()
+
+
+def end_node(prog, node, exit_code=0):
+    """The last step of a node's ``main``: destroy ``node`` (if any) and shut rclpy down,
+    under :func:`deadline`."""
+    import rclpy
+    with deadline(prog, exit_code=exit_code):
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -686,10 +686,7 @@ def main(args=None):
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         # Every frame is published: the ROS teardown may be cut short.
-        with shutdown.deadline('asagao_sim', exit_code=code):
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
+        shutdown.end_node('asagao_sim', node, exit_code=code)
     return code
 
 

@@ -203,11 +203,12 @@ def fade_rows(result):
         tolerance = entry['tolerance'] + (
             f", capped at {entry['cap']:,} ({capped} long steps at the cap)"
             if entry.get('cap') else '')
-        rows.append('| `{}.yaml` | {} | {}, {} | {} | {} - {} | {} | {} {} | {} | {:,} / {:,} |'.format(
-            name, entry['scene'], entry['solver'], tolerance, _fmt_s(_median(times)),
-            _fmt_s(min(times)), _fmt_s(max(times)), _fmt_ratio(_median(ratios)),
-            ' / '.join(f'{w:,}' for w in work), unit, span,
-            max(run['crossings'] for run in runs), max(run['inverted_cells'] for run in runs)))
+        cells = [f"`{name}.yaml`", entry['scene'], f"{entry['solver']}, {tolerance}",
+                 _fmt_s(_median(times)), f'{_fmt_s(min(times))} - {_fmt_s(max(times))}',
+                 _fmt_ratio(_median(ratios)), ' / '.join(f'{w:,}' for w in work) + f' {unit}',
+                 span, f"{max(run['crossings'] for run in runs):,} / "
+                       f"{max(run['inverted_cells'] for run in runs):,}"]
+        rows.append('| ' + ' | '.join(str(c) for c in cells) + ' |')
     return rows
 
 
