@@ -327,18 +327,23 @@ def test_both_viewers_parse_and_decode_the_live_recording(live):
     event_class = recording.message_class(topics.TOPIC_TYPES[topics.PARAMETER_EVENTS])
 
     def our_set(topic, data):
-        """The node's event of the set through the first port (the bridge's own node
-        publishes events too)."""
+        """The node's event of a set through either port (the bridge's own node publishes
+        events too). Either will do: the recorder's volatile subscription may match the
+        simulator's event publisher only after the first set on a loaded machine (one CI
+        run of many saw that), as ros2 bag record's would."""
         if topic != PARAMETER_EVENTS:
             return True
         event = deserialize_message(data, event_class)
         return event.node == '/asagao' and any(
-            p.name == 'gamma_inner' and p.value.double_value == GAMMA[SDK]
+            p.name == 'gamma_inner' and p.value.double_value in GAMMA.values()
             for p in event.changed_parameters)
 
     cases, classes = _file_cases(output, our_set)
     assert {case['label'] for case in cases} == {FLOWER, DIAGNOSTICS, PARAMETER_EVENTS}
-    _check_scene(_check_parsed(viewer_decode(cases), cases, classes), gamma=GAMMA[SDK])
+    decoded = _check_parsed(viewer_decode(cases), cases, classes)
+    _check_scene(decoded, gamma=next(
+        p['value']['double_value'] for p in decoded[PARAMETER_EVENTS]['changed_parameters']
+        if p['name'] == 'gamma_inner'))
 
 
 def test_both_viewers_parse_and_decode_a_render(tmp_path):
