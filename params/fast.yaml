@@ -1,15 +1,16 @@
-# PRESET fast: the paper's dynamics with a looser stopping rule and a larger short step
-# (0.5 ms, below the 0.547 ms bound; a gamma change that lowers the bound below it is
-# refused with the reason). Well under a second for the fade (msg_docs/performance.md),
-# but another flower than the reference (msg_docs/tradeoff.md), and the paper's node-face
-# collision lets edges pass through faces: hundreds of exact self-intersections and tens
-# of inverted cells by 5 h (the default: 0 and 0).
+# PRESET fast: the quick look that does not pass through itself. The default's rest-state
+# solver (newton: 0 exact self-intersections and 0 inverted cells at every long step) on a
+# coarse flower: D 8 sections and one membrane column (270 nodes against the default's
+# 1,050), 1 h long steps, each at rest to 1e-4 N. About 0.4 s a fade here
+# (msg_docs/performance.md), but another flower: the coarse petal does not roll in, so the
+# mouth stays open (msg_docs/tradeoff.md states its distance from the reference).
+# The paper's integrator is params/paper.yaml; live.yaml is its cheap live form.
 /**:
   ros__parameters:
     # Scene and resolution (read-only: set here, before the node starts)
     scene: 'flower'
-    sections: 20
-    membrane_columns: 3
+    sections: 8
+    membrane_columns: 1
     pillar_count: 5
     # Geometry and mass (paper Table 1-2; read-only)
     pillar_height_m: 0.06
@@ -41,17 +42,20 @@
     # Dynamics and numerics (paper Table 3; tau_s below the paper's 1 ms, which is unstable in SI units)
     gravity_mps2: 9.8
     alpha: 20.0
-    tau_s: 0.0005
-    delta_x_m: 1.0e-05
-    long_step_h: 0.5
-    max_short_steps: 200000
+    tau_s: 0.0004
+    delta_x_m: 1.0e-06
+    long_step_h: 1.0
+    max_short_steps: 2000
     # Node: frame, publishing and the time mapping (5 h of plant time in 60 s)
     frame_id: 'asagao'
     publish_rate_hz: 10.0
     plant_hours_per_second: 0.08333333333333333
     end_time_h: 5.0
-    max_short_steps_per_frame: 25
-    # Speed knobs of this preset
-    solver: 'dynamics'
-    collision_scope: 'all'
-    fix_lower_half: true
+    max_short_steps_per_frame: 1
+    # The rest-state solver (Newton) and its contact and cell barriers
+    solver: 'newton'
+    residual_tolerance_n: 0.0001
+    barrier_distance_m: 0.0001
+    barrier_stiffness: 100.0
+    cell_volume_activation: 0.1
+    cell_volume_stiffness_pa: 1000000.0

@@ -4,7 +4,7 @@
 # invert: 0 exact self-intersections and 0 inverted cells at every long step. Its cost:
 # msg_docs/performance.md; its accuracy over seeds: msg_docs/tradeoff.md.
 # params/day.yaml is this flower's whole day, from the bud.
-# The paper's integrator is params/paper.yaml; the fast/live presets use it too.
+# The paper's integrator is params/paper.yaml (live.yaml: its cheap live form).
 # Every key is a parameter of asagao_sim (msg_docs/asagao_sim.md); floats keep a decimal point.
 /**:
   ros__parameters:
