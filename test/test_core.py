@@ -187,6 +187,36 @@ def test_the_fade_bound_refuses_only_the_paper_dynamics():
         Simulation(cfg.replace(tau_s=1.01 * softest.pillar_bloom_tau_max))
 
 
+@pytest.mark.parametrize('shape', [dict(membrane_columns=0), dict(pillar_count=12),
+                                   dict(width_base_m=0.05)])
+def test_a_bloom_that_passes_through_itself_is_refused_naming_its_shape(shape):
+    """Ends of the ranges whose settled bloom crosses itself (membranes spanned straight
+    through the pillars' sides, pillars wider than the ring that holds them): neither
+    solver could take the crossing back, so the scene is refused with the shape's
+    parameters named."""
+    with pytest.raises(ValueError, match='passes through itself') as refused:
+        Simulation(SimConfig(scene='flower', **shape))
+    assert next(iter(shape)) in str(refused.value)
+
+
+@pytest.mark.slow
+def test_stiff_membranes_are_refused_by_the_bloom_settling_bound_and_settle_below_it():
+    """The flower's bloom settles under gravity by short steps on every spring, membranes
+    too: 1e4 N/m membrane springs at the default tau diverged to non-finite positions
+    before their bound was checked. Above the bound: refused naming tau_s and the bound;
+    at 90 % of it the bloom settles finite and whole (the symmetric bloom: with the
+    natural variation the stiff membranes take 200,000 short steps to settle)."""
+    stiff = SimConfig(scene='flower', k_membrane_along=1e4, variation=0.0)
+    with pytest.raises(ValueError, match=r'tau_s = .* unstable for the bloom settling under '
+                                         r'gravity: the largest stable short step is') as err:
+        Simulation(stiff)
+    bound = float(str(err.value).split('short step is ')[1].split(' s')[0])
+    below = Simulation(stiff.replace(tau_s=0.9 * bound))
+    assert below.settle_tau_max_s == pytest.approx(bound, rel=1e-3)
+    assert np.all(np.isfinite(below.positions))
+    assert below.self_intersections() == 0
+
+
 def test_a_live_change_is_one_check_and_one_apply():
     sim = Simulation(SimConfig(solver='dynamics', scene='pillar', max_short_steps=2000))
     cfg = sim.check(gamma_inner=0.3, residual_tolerance_n=1e-6)

@@ -713,6 +713,19 @@ def test_bad_start_up_value_is_one_line_and_exit_2(ros_env):
         kill(proc)
 
 
+def test_a_bloom_that_passes_through_itself_is_refused_at_start_naming_its_shape(ros_env):
+    """membrane_columns 0 spans each membrane straight through the pillars' sides: the node
+    does not start a flower that crosses itself, and says which shape parameters make it."""
+    proc = start(ros_env, 'asagao_ros.simulator_node', '-p', 'membrane_columns:=0')
+    try:
+        out, err = proc.communicate(timeout=START_TIMEOUT_S)
+        assert proc.returncode == 2, err
+        assert 'asagao_sim: error: the bloom passes through itself' in err, err
+        assert 'membrane_columns' in err and 'Traceback' not in err
+    finally:
+        kill(proc)
+
+
 # ----- run_all --------------------------------------------------------------------------
 
 def _read_mcap(path):

@@ -73,7 +73,8 @@ class Model:
     pillars), ``bud_assembly`` and ``bloom_positions`` [node_count, 3] m, the bud's and the
     bloom's rest lengths [spring_count] m, ``cell_tet_signs`` the bloom's tetrahedron
     orientations (what "not inverted" means), ``tau_max_s`` [s] the largest stable short
-    step over the configured fade, ``pillar_bloom_tau_max`` [s] the bent pillar's.
+    step over the configured fade, ``pillar_bloom_tau_max`` [s] the bent pillar's,
+    ``settle_tau_max_s`` [s] the assembled bloom's as it settles under gravity.
     ``config`` is the configuration it was built from; only its gammas may differ from a
     State's (they change while running).
     """
@@ -100,6 +101,7 @@ class Model:
     fading: Moves
     tau_max_s: float
     pillar_bloom_tau_max: float
+    settle_tau_max_s: float
     # The one cache of the tau verdict: the fade's bound [s] per contraction limit
     # (gamma_i, gamma_o, w). It depends on the model and the limit only, so a slider going
     # back and forth costs one power iteration per value (~25 ms for the flower).
@@ -181,6 +183,7 @@ def build_model(cfg):
         collision_triangles=np.ascontiguousarray(np.concatenate(
             [t.triangles, interior_cross_sections(t.cells, cell_section)])))
     bloom = _build_bloom(parts, cfg)
+    _check_whole(bloom['bloom_positions'], t.triangles)
     fixed = t.node_section <= t.sections // 2 if cfg.fix_lower_half else t.node_section == 0
     active = np.flatnonzero(~(fixed[parts.spring_i] & fixed[parts.spring_j]))
     rest_problem = newton.build_problem(
@@ -238,17 +241,36 @@ def _build_bloom(parts, cfg):
     # The fade's bound; only the paper's short steps need it (build_model checks it then).
     tau_max_s = _tau_bound(parts, x, rest * limit_factors(t, cfg), ~fixed)[0]
     # The assembled flower settles under gravity with the bloom rest lengths: that resting
-    # state is the bloom, t = 0 of the fade.
+    # state is the bloom, t = 0 of the fade. Its short steps need their own bound: stiff
+    # membranes (k_membrane_* 1e4 N/m at the default tau) made it diverge unchecked.
+    settling = t.node_section != 0
+    settle_tau_max = _tau_bound(parts, x, rest, settling)[0]
+    _check_tau(cfg.tau_s, settle_tau_max, SETTLE_BOUND)
     v = np.zeros_like(x)
-    relax_short_steps(parts, cfg, x, v, rest,
-                      np.flatnonzero(t.node_section != 0).astype(np.int32),
+    relax_short_steps(parts, cfg, x, v, rest, np.flatnonzero(settling).astype(np.int32),
                       delta_x=cfg.delta_x_m * 0.1, max_steps=max(cfg.max_short_steps, 200000),
                       scope=SCOPE_NONE, active=np.arange(t.spring_count),
                       collision_state=np.zeros(1, np.int64))
     return dict(bud_assembly=bud,
                 spring_bud_rest=np.linalg.norm(bud[idx[:, 0]] - bud[idx[:, 1]], axis=1),
                 spring_bloom_rest=rest, bloom_positions=x, tau_max_s=tau_max_s,
-                pillar_bloom_tau_max=pillar_tau_max)
+                pillar_bloom_tau_max=pillar_tau_max, settle_tau_max_s=settle_tau_max)
+
+
+def _check_whole(bloom_positions, triangles):
+    """Refuse a bloom that passes through itself (ValueError with the parameters that shape
+    it): neither solver can take a crossing back, and the newton solver's contact barrier
+    cannot see one. Found at the ranges' ends: membrane_columns 0 (membranes spanned
+    straight through the pillars' sides), 12 pillars, 5 cm wide or thick pillars, a
+    0.5 mm base radius, pillars too soft or too heavy to stand."""
+    crossings = audit.self_intersections(bloom_positions, triangles)[0]
+    if crossings:
+        raise ValueError(
+            f'the bloom passes through itself: {crossings} surface edges cross its faces '
+            'once it has settled under gravity. Its shape (pillar_count, base_radius_m, '
+            'width_base_m, width_tip_m, thickness_base_m, thickness_tip_m, pillar_height_m, '
+            'membrane_columns, variation) overlaps, or its springs (k_pillar_*, '
+            'k_membrane_*) do not hold node_mass_kg up under gravity_mps2')
 
 
 def _bend_pillar(cfg, topology, upright, damping_c):
@@ -270,9 +292,7 @@ def _bend_pillar(cfg, topology, upright, damping_c):
     lam = largest_stiffness_eigenvalue(upright, idx[:, 0].copy(), idx[:, 1].copy(), k, rest,
                                        topology.node_section != 0)
     tau_max = stable_tau(lam, cfg.node_mass_kg, damping_c)
-    if cfg.tau_s > tau_max:
-        raise ValueError(f'tau_s = {cfg.tau_s:.4g} s is unstable for the bloom of a pillar: '
-                         f'the largest stable short step is {tau_max:.4g} s')
+    _check_tau(cfg.tau_s, tau_max, PILLAR_BOUND)
     key = bloom_cache_key(cfg)
     cached = _bloom_cache_load(key, upright.shape)
     if cached is not None:
@@ -349,6 +369,17 @@ def _tau_bound(model, x, rest, free_mask):
     return stable_tau(lam, float(model.node_mass.min()), model.damping_c), lam
 
 
+# What each bloom bound is the bound of, as a refusal says it.
+PILLAR_BOUND = 'the bloom of a pillar'
+SETTLE_BOUND = 'the bloom settling under gravity'
+
+
+def _check_tau(tau_s, bound_s, what):
+    if tau_s > bound_s:
+        raise ValueError(f'tau_s = {tau_s:.4g} s is unstable for {what}: the largest stable '
+                         f'short step is {bound_s:.4g} s')
+
+
 def _limit(cfg):
     return (float(cfg.gamma_inner), float(cfg.gamma_outer), float(cfg.between_weight))
 
@@ -381,9 +412,8 @@ def check_run(model, cfg):
 
 def _check_short_step(model, cfg):
     tau = max(cfg.tau_s, model.config.tau_s)
-    if tau > model.pillar_bloom_tau_max:
-        raise ValueError(f'tau_s = {tau:.4g} s is unstable for the bloom of a pillar: the '
-                         f'largest stable short step is {model.pillar_bloom_tau_max:.4g} s')
+    _check_tau(tau, model.pillar_bloom_tau_max, PILLAR_BOUND)
+    _check_tau(tau, model.settle_tau_max_s, SETTLE_BOUND)
     if cfg.solver in SHORT_STEP_SOLVERS:
         bound = tau_bound_s(model, cfg)
         if tau > bound:

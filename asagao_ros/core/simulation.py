@@ -427,7 +427,8 @@ class Simulation:
 for _name in ('topology', 'nbr_ptr', 'nbr_idx', 'spring_i', 'spring_j', 'spring_k',
               'node_mass', 'gravity_force', 'damping_c', 'pillar_tip_nodes', 'tip_nodes',
               'collision_triangles', 'bud_assembly', 'spring_bud_rest', 'spring_bloom_rest',
-              'bloom_positions', 'cell_tet_signs', 'tau_max_s', 'pillar_bloom_tau_max'):
+              'bloom_positions', 'cell_tet_signs', 'tau_max_s', 'pillar_bloom_tau_max',
+              'settle_tau_max_s'):
     setattr(Simulation, _name, _forward('model', _name, f'``model.{_name}`` (read-only).'))
 for _name in ('positions', 'velocities', 'spring_rest', 'plant_time_h', 'schedule', 'config',
               'contact_flags', 'last_energies_j'):
