@@ -96,9 +96,10 @@ def describe_preset(name):
 
 
 def _sci(value):
-    """1e-07 as 1e-7."""
-    mantissa, _, exponent = f'{value:g}'.partition('e')
-    return mantissa if not exponent else f'{mantissa}e{int(exponent)}'
+    """A tolerance in short scientific form: 1e-07 and 0.0001 as 1e-7 and 1e-4."""
+    mantissa, _, exponent = f'{value:.6e}'.partition('e')
+    mantissa = mantissa.rstrip('0').rstrip('.')
+    return mantissa if int(exponent) == 0 else f'{mantissa}e{int(exponent)}'
 
 
 def fades(presets, repeats, log):

@@ -42,6 +42,8 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
+import _common  # noqa: E402  (bench/ is on the path of a script run from it)
+
 TIMEOUT_S = 600.0
 
 

@@ -1,5 +1,8 @@
 """Every benchmark in bench/ still parses and starts: ``--help`` imports it whole and
-builds its argument parser (the benchmarks themselves are too slow for the suite)."""
+builds its argument parser (the benchmarks themselves are too slow for the suite), and
+no name in it is used without being bound."""
+import ast
+import builtins
 import glob
 import os
 import subprocess
@@ -19,6 +22,55 @@ SCRIPTS = sorted(p for p in glob.glob(os.path.join(REPO, 'bench', '*.py'))
 def test_there_are_benchmarks():
     assert {'tradeoff.py', 'reference.py', 'live.py', 'peers.py', 'sweep_scaling.py'} <= \
         {os.path.basename(p) for p in SCRIPTS}
+
+
+MODULE_NAMES = {'__file__', '__name__', '__doc__', '__spec__', '__package__', '__path__',
+                '__builtins__', '__loader__'}
+
+
+def unbound_names(source):
+    """The names ``source`` reads that nothing in it binds (no import, assignment,
+    definition, argument, except or match capture) and that are not builtins: a
+    forgotten import, which --help does not reach when it sits in a function body."""
+    tree = ast.parse(source)
+    bound = set(dir(builtins)) | MODULE_NAMES
+    read = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Name):
+            if isinstance(node.ctx, ast.Load):
+                read.setdefault(node.id, node.lineno)
+            else:
+                bound.add(node.id)
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            bound.update((a.asname or a.name).split('.')[0] for a in node.names)
+        elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            bound.add(node.name)
+        elif isinstance(node, ast.arg):
+            bound.add(node.arg)
+        elif isinstance(node, ast.ExceptHandler) and node.name:
+            bound.add(node.name)
+        elif isinstance(node, (ast.MatchAs, ast.MatchStar)) and node.name:
+            bound.add(node.name)
+        elif isinstance(node, ast.MatchMapping) and node.rest:
+            bound.add(node.rest)
+    return {name: line for name, line in read.items() if name not in bound}
+
+
+def test_the_unbound_name_check_finds_a_forgotten_import():
+    assert unbound_names('import os\ndef f():\n    return os.sep, _common.x\n') == \
+        {'_common': 3}
+    assert unbound_names('def f(a, *b, **c):\n    return [a for a in b], c, len\n') == {}
+
+
+SOURCES = sorted(glob.glob(os.path.join(REPO, 'bench', '*.py'))
+                 + glob.glob(os.path.join(REPO, 'test', '*.py'))
+                 + glob.glob(os.path.join(REPO, 'asagao_ros', '**', '*.py'), recursive=True))
+
+
+@pytest.mark.parametrize('path', SOURCES, ids=lambda p: os.path.relpath(p, REPO))
+def test_every_name_a_module_reads_is_bound(path):
+    with open(path, encoding='utf-8') as f:
+        assert unbound_names(f.read()) == {}
 
 
 @pytest.mark.parametrize('script', SCRIPTS, ids=os.path.basename)
