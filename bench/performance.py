@@ -324,9 +324,17 @@ def render(result):
         '| request | n | p50 ms | p95 ms | max ms |',
         '|---|---:|---:|---:|---:|',
         lrow('set', '`SetParameters` (`gamma_inner`; a set from Foxglove is one of these)'),
-        lrow('set while relaxing', '... while a long step relaxes'),
+    ]
+    # The default flower relaxes almost all the time: when every set came during a long
+    # step, the row of those would repeat the one above, so a sentence says it instead.
+    every_set_relaxing = \
+        lat.get('set while relaxing', {}).get('n') == lat.get('set', {}).get('n')
+    if not every_set_relaxing:
+        lines.append(lrow('set while relaxing', '... while a long step relaxes'))
+    lines += [
         lrow('service', '`~/step`, `~/pause`'),
         '',
+        *(['Every set came while a long step relaxed.', ''] if every_set_relaxing else []),
         f"Target: p95 at most 100 ms. The last set took effect: "
         f"{'yes' if st['last_set_took_effect'] else 'no'}; the node's frames "
         f"{st['frame_wall_p50_ms']:.0f} ms median, {st['frame_wall_max_ms']:.0f} ms at most "
