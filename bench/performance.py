@@ -331,10 +331,10 @@ def render(result):
         lat.get('set while relaxing', {}).get('n') == lat.get('set', {}).get('n')
     if not every_set_relaxing:
         lines.append(lrow('set while relaxing', '... while a long step relaxes'))
+    lines += [lrow('service', '`~/step`, `~/pause`'), '']
+    if every_set_relaxing:
+        lines += ['Every set came while a long step relaxed.', '']
     lines += [
-        lrow('service', '`~/step`, `~/pause`'),
-        '',
-        *(['Every set came while a long step relaxed.', ''] if every_set_relaxing else []),
         f"Target: p95 at most 100 ms. The last set took effect: "
         f"{'yes' if st['last_set_took_effect'] else 'no'}; the node's frames "
         f"{st['frame_wall_p50_ms']:.0f} ms median, {st['frame_wall_max_ms']:.0f} ms at most "

@@ -193,9 +193,11 @@ def overlapping_boxes(lo_a, hi_a, lo_b, hi_b):
                         out[count, 0] = p
                         out[count, 1] = items[k]
                         count += 1
+        if single:
+            continue
         # p's pairs by q (insertion sort: a few dozen at most): the order is then a
         # function of the boxes alone.
-        for k in range(first + 1, count if not single else first):
+        for k in range(first + 1, count):
             q = out[k, 1]
             m = k - 1
             while m >= first and out[m, 1] > q:
